@@ -25,6 +25,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from bus.faults import OWNER, FaultError, parse_fault
+from bus.hubfaults import BusFaultEngine
 from bus.model import BusModel
 from bus.wire import (
     FIRST_AUTO_NODE_ID,
@@ -78,9 +80,11 @@ class Hub:
         data_bitrate: int = 2_000_000,
         exit_when_empty: bool = False,
         log: Any = None,
+        handshake_ids: frozenset[int] = frozenset(),
     ) -> None:
         self.path = Path(path)
         self.model = BusModel(bitrate, data_bitrate)
+        self.faults = BusFaultEngine(self.model, handshake_ids)
         self.exit_when_empty = exit_when_empty
         self.clients: dict[int, Client] = {}
         self.nodes_seen = 0
@@ -169,6 +173,9 @@ class Hub:
                     except WireError as exc:
                         self._say(f"hub: bad packet from {c.name} (node {c.node_id}): {exc}")
                     continue
+                if self.faults.armed:
+                    self._forward_with_faults(c, mv, n)
+                    continue
                 # ---- FRAMES fast path: time every frame on the wire, stamp it, forward whole.
                 node = c.node_id
                 seq = stamp(buf, n, node, self.seq)
@@ -207,6 +214,77 @@ class Hub:
 
     def stop(self) -> None:
         self.running = False
+
+    def _forward_with_faults(self, c: Client, mv: memoryview, n: int) -> None:
+        """The slow path while a bus fault is armed: the fault engine rewrites the packet first."""
+        try:
+            packets = self.faults.process(mv, n, c.node_id)
+        except WireError as exc:
+            self._say(f"hub: malformed FRAMES packet from {c.name} (node {c.node_id}) dropped: {exc}")
+            return
+        for snd, pkt in packets:
+            if snd < 0:  # the controller's own state (bus-off): to that node only, not on the wire
+                target = -1 - snd
+                for x in self._nodes:
+                    if x.node_id == target:
+                        self._send(x, bytes(pkt))
+                continue
+            count = pkt[2] | (pkt[3] << 8)
+            if count == 0:
+                continue
+            seq = self.model.stamp(pkt, len(pkt), snd, self.seq)
+            if seq < 0:
+                continue
+            self.seq = seq
+            data = bytes(pkt)
+            for x in self._nodes:
+                if x.node_id != snd or x.receive_own:
+                    self._send(x, data)
+            for x in self._monitors:
+                self._batch(x, data[PACKET_HEADER_SIZE:], count)
+        self._fault_notices()
+
+    def _fault_notices(self) -> None:
+        notices = self.faults.notices
+        if not notices:
+            return
+        self.faults.notices = []
+        for note in notices:
+            pkt = pack_json(PKT_CONTROL, note)
+            for x in self._monitors:
+                self._flush_monitor(x)  # the notice stays in order with the frames
+                self._send(x, pkt)
+
+    def _inject(self, req: dict[str, Any]) -> dict[str, Any]:
+        """A fault request: bus faults are armed here; the others go to the nodes, which own them."""
+        raw = req.get("fault")
+        if not isinstance(raw, dict):
+            raise WireError("inject needs a 'fault' object")
+        try:
+            fault = parse_fault(raw, "inject")
+        except FaultError as exc:
+            return {"op": "inject", "ok": False, "error": str(exc)}
+        owner = OWNER[fault.kind]
+        if owner != "hub":
+            pkt = pack_json(PKT_CONTROL, {"op": "inject", "fault": raw})
+            for x in self._nodes:
+                self._send(x, pkt)
+            return {"op": "inject", "ok": True, "owner": owner}
+        key = None
+        node_id = None
+        if "message" in fault.params:
+            cid = req.get("can_id")
+            if not isinstance(cid, int) or isinstance(cid, bool):
+                return {"op": "inject", "ok": False, "error": f"inject {fault.kind}: the request needs can_id"}
+            key = cid | (1 << 31) if req.get("extended") else cid
+        if fault.kind == "bus_off":
+            names = {x.name: x.node_id for x in self._nodes}
+            node_id = names.get(str(fault.params["node"]))
+            if node_id is None:
+                known = ", ".join(sorted(names))
+                return {"op": "inject", "ok": False, "error": f"bus_off: no node {fault.params['node']!r} ({known})"}
+        armed = self.faults.add(fault, key=key, node_id=node_id)
+        return {"op": "inject", "ok": True, "owner": "hub", "at_s": (armed.fault.at_ns or 0) / 1e9}
 
     def _accept(self) -> None:
         while True:
@@ -387,6 +465,8 @@ class Hub:
                         self._flush_monitor(x)
                     self._send(x, pkt)
             reply = {"op": "broadcast", "ok": True}
+        elif op == "inject":
+            reply = self._inject(req)
         elif op == "stats":
             st = self.model.stats
             reply = {
@@ -464,9 +544,16 @@ def run_hub(
     data_bitrate: int = 2_000_000,
     exit_when_empty: bool = False,
     ready_fd: int | None = None,
+    handshake_ids: frozenset[int] = frozenset(),
 ) -> int:
     """Serve until SIGTERM/SIGINT, a shutdown request, or (exit_when_empty) the last node leaving."""
-    hub = Hub(path, bitrate=bitrate, data_bitrate=data_bitrate, exit_when_empty=exit_when_empty)
+    hub = Hub(
+        path,
+        bitrate=bitrate,
+        data_bitrate=data_bitrate,
+        exit_when_empty=exit_when_empty,
+        handshake_ids=handshake_ids,
+    )
 
     def _stop(_sig: int, _frm: Any) -> None:
         hub.stop()
@@ -488,6 +575,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--bitrate", type=int, default=1_000_000)
     ap.add_argument("--data-bitrate", type=int, default=2_000_000)
     ap.add_argument("--exit-when-empty", action="store_true", help="stop when the last node has left")
+    ap.add_argument(
+        "--handshake-ids",
+        default="",
+        help="comma-separated CAN IDs of the lockstep handshake (SYNC, FRAME_DONE), which bus faults leave alone",
+    )
     ap.add_argument("--ready-fd", type=int, default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     try:
@@ -497,6 +589,7 @@ def main(argv: list[str] | None = None) -> int:
             data_bitrate=a.data_bitrate,
             exit_when_empty=a.exit_when_empty,
             ready_fd=a.ready_fd,
+            handshake_ids=frozenset(int(x, 0) for x in a.handshake_ids.split(",") if x.strip()),
         )
     except HubError as exc:
         print(f"fswemu hub: {exc}", file=sys.stderr)

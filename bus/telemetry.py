@@ -27,6 +27,8 @@ REC_COUNTERS = 5  # JSON snapshot of the executive counters
 REC_FINAL = 6  # JSON end-of-run statistics of the producer
 REC_TRUTH = 10  # plant truth sample: model index, t_ns, float64 values
 REC_ORBIT = 11  # JSON plant results (e.g. injection orbit)
+REC_MAVLINK = 12  # one MAVLink packet of the ground link: t_ns, direction, the packet's bytes (MAVLINK_HEAD)
+REC_UPLINK = 13  # JSON: a ground command as the flight software applied it (frame, action, ...)
 
 LEN = struct.Struct("<I")
 # type, frame, task index, t_sched, t_start, wall_ns, cpu_ns, target_ns, budget_ns, flags
@@ -35,12 +37,16 @@ TIMING = struct.Struct("<IBIHqqqqqIB")
 FRAME = struct.Struct("<IBIqqqqqqHBIH")
 JSON_HEAD = struct.Struct("<IBq")  # length, type, t_ns; JSON body follows
 TRUTH_HEAD = struct.Struct("<IBBq")  # length, type, model index, t_ns; float64 values follow
+MAVLINK_HEAD = struct.Struct("<IBqB")  # length, type, t_ns, direction (MAV_TX / MAV_RX); the raw packet follows
 
 # The same layouts without the length prefix, for the reading side.
 TIMING_BODY = struct.Struct("<BIHqqqqqIB")
 FRAME_BODY = struct.Struct("<BIqqqqqqHBIH")
 JSON_BODY = struct.Struct("<Bq")
 TRUTH_BODY = struct.Struct("<BBq")
+MAVLINK_BODY = struct.Struct("<BqB")
+MAV_TX = 0  # flight software -> ground
+MAV_RX = 1  # ground -> flight software
 
 TIMING_LEN = TIMING.size - LEN.size
 FRAME_LEN = FRAME.size - LEN.size
@@ -66,6 +72,11 @@ FRM_TARGET_OVERRUN = 0x20  # longer than the minor frame on the onboard computer
 def pack_json(rtype: int, t_ns: int, obj: Any) -> bytes:
     body = json.dumps(obj, separators=(",", ":"), allow_nan=True).encode()
     return JSON_HEAD.pack(JSON_HEAD.size - LEN.size + len(body), rtype, t_ns) + body
+
+
+def pack_mavlink(t_ns: int, direction: int, packet: bytes) -> bytes:
+    """One ground-link packet as sent or received: decoding is the logger's work, off the flight software."""
+    return MAVLINK_HEAD.pack(MAVLINK_HEAD.size - LEN.size + len(packet), REC_MAVLINK, t_ns, direction) + packet
 
 
 def truth_packer(model_index: int, n_values: int) -> Any:

@@ -12,9 +12,19 @@ from pathlib import Path
 from typing import Any
 
 from bus.catalogue import Catalogue
+from bus.faults import Fault, FaultError, parse_fault
 from bus.schema import ConfigError, Field, validate_section
 from flight_sw.apps.registry import TASK_NAMES, build_tasks
-from flight_sw.executive.executive import CostModel, ExecutiveConfig, Injection, ideal_cpu, measured_cost, table_cost
+from flight_sw.executive.executive import (
+    CostModel,
+    ExecutiveConfig,
+    Injection,
+    frames_for,
+    ideal_cpu,
+    measured_cost,
+    table_cost,
+)
+from flight_sw.executive.inputs import MonitorConfig
 from flight_sw.executive.lateness import POLICIES, LatenessPolicy
 from flight_sw.executive.schedule import Schedule, load_schedule
 from flight_sw.executive.task import Task
@@ -54,11 +64,20 @@ EXECUTIVE_SECTION = {
         "float", 1.0, minimum=0.0, doc="lockstep: the onboard computer is this many times slower (0.5: twice as fast)"
     ),
 }
-INJECT = {
-    "kind": Field("str", choices=("overrun",), doc="fault kind"),
-    "task": Field("str", doc="task that overruns"),
-    "frames": Field("list", doc="minor-frame indices"),
-    "extra_us": Field("float", minimum=0.0, doc="extra CPU burned in each of those frames"),
+BUS_NODES = ("fsw", "plant")  # the bus nodes a run has (bus_off targets)
+MONITOR_SECTION = {
+    "full_scale_invalid": Field(
+        "bool", True, doc="refuse a plant signal at its raw minimum or maximum (saturated, or not available: NaN)"
+    ),
+    "range": Field("table", {}, doc='plausibility limits: "MSG.signal" = [lo, hi]; a value outside is refused'),
+    "max_step": Field("table", {}, doc='"MSG.signal" = largest believable change between two frames'),
+    "frozen_frames": Field("table", {}, doc='"MSG" = N: N payloads in a row unchanged (counter aside) = stuck'),
+    "max_sync_gap": Field(
+        "int", 500, minimum=1, doc="lockstep: a SYNC up to this many ticks ahead is believed if its counter agrees"
+    ),
+    "stall_warn_s": Field("float", 2.0, minimum=0.0, doc="lockstep: wall seconds of plant silence reported as a stall"),
+    "stall_timeout_s": Field("float", 60.0, minimum=0.0, doc="lockstep: wall seconds of silence that end the run"),
+    "sync_timeout_ms": Field("float", 50.0, minimum=0.0, doc="realtime: no SYNC for this long is a SYNC timeout"),
 }
 
 
@@ -72,6 +91,7 @@ class FlightSoftware:
     spin_ns: int
     cost_model_name: str = "ideal"  # resolved: ideal, table or measured (realtime: the host's wall time)
     cpu_scale: float = 1.0
+    faults: tuple[Fault, ...] = ()  # every [[inject]] entry, validated (each applied by its owner)
 
     @property
     def cost_model(self) -> CostModel:
@@ -129,18 +149,15 @@ def build_flight_software(resolved: dict[str, Any], catalogue: Catalogue) -> Fli
     if clock == "auto":
         clock = "cpu" if mode == "lockstep" else "wall"
     skip_after = ex["skip_after_slots"] or max(1, schedule.slots_per_major // 2)
-    injections = []
-    for n, raw in enumerate(resolved.get("inject", [])):
-        inj = validate_section(raw, INJECT, f"[[inject]] #{n}")
-        if inj["task"] not in tasks:
-            raise ConfigError(
-                f"[[inject]] #{n}: task {inj['task']!r} is not in the schedule (scheduled: {', '.join(tasks)})"
-            )
-        frames = inj["frames"]
-        if not frames or any(isinstance(f, bool) or not isinstance(f, int) or f < 0 for f in frames):
-            raise ConfigError(f"[[inject]] #{n}: frames = {frames!r} must be a non-empty list of minor-frame indices")
-        injections.append(Injection(inj["kind"], inj["task"], frozenset(frames), round(inj["extra_us"] * 1000)))
+    faults = scenario_faults(resolved, catalogue, list(tasks))
+    mon = validate_section(resolved.get("monitor", {}), MONITOR_SECTION, "[monitor]")
+    injections = [overrun_injection(f, schedule.minor_period_ns) for f in faults if f.kind == "overrun"]
     cfg = ExecutiveConfig(
+        monitor=build_monitor(resolved.get("monitor", {}), catalogue),
+        max_sync_gap=int(mon["max_sync_gap"]),
+        stall_warn_s=float(mon["stall_warn_s"]),
+        stall_timeout_s=float(mon["stall_timeout_s"]),
+        sync_timeout_ns=round(mon["sync_timeout_ms"] * 1e6),
         mode=mode,
         n_frames=int(resolved["run"]["n_ticks"]),
         policy=LatenessPolicy(ex["lateness_policy"], ex["max_catch_up"], skip_after),
@@ -159,7 +176,78 @@ def build_flight_software(resolved: dict[str, Any], catalogue: Catalogue) -> Fli
         round(ex["spin_us"] * 1000),
         cost_name,
         ex["cpu_scale"],
+        tuple(faults),
     )
+
+
+def build_monitor(raw: dict[str, Any], catalogue: Catalogue) -> MonitorConfig:
+    """The [monitor] section as the input table uses it; every signal and limit checked here."""
+    m = validate_section(raw, MONITOR_SECTION, "[monitor]")
+    ranges: dict[str, tuple[float, float]] = {}
+    for sig, lim in m["range"].items():
+        catalogue_signal(catalogue, sig, "range")
+        if (
+            not isinstance(lim, list)
+            or len(lim) != 2
+            or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in lim)
+            or not lim[0] < lim[1]
+        ):
+            raise ConfigError(f"[monitor] range.{sig} = {lim!r}: expected [lo, hi] with lo < hi")
+        ranges[sig] = (float(lim[0]), float(lim[1]))
+    steps: dict[str, float] = {}
+    for sig, lim in m["max_step"].items():
+        catalogue_signal(catalogue, sig, "max_step")
+        if isinstance(lim, bool) or not isinstance(lim, int | float) or not lim > 0:
+            raise ConfigError(f"[monitor] max_step.{sig} = {lim!r}: expected a positive number")
+        steps[sig] = float(lim)
+    frozen: dict[str, int] = {}
+    for msg, n in m["frozen_frames"].items():
+        try:
+            catalogue.message(msg)
+        except ValueError as exc:
+            raise ConfigError(f"[monitor] frozen_frames.{msg}: {exc}") from None
+        if isinstance(n, bool) or not isinstance(n, int) or n < 2:
+            raise ConfigError(f"[monitor] frozen_frames.{msg} = {n!r}: expected an integer >= 2")
+        frozen[msg] = n
+    return MonitorConfig(bool(m["full_scale_invalid"]), ranges, steps, frozen)
+
+
+def catalogue_signal(catalogue: Catalogue, sig: str, key: str) -> None:
+    try:
+        catalogue.signal(sig)
+    except ValueError as exc:
+        raise ConfigError(f"[monitor] {key}.{sig}: {exc}") from None
+
+
+def scenario_faults(resolved: dict[str, Any], catalogue: Catalogue, tasks: list[str] | None = None) -> list[Fault]:
+    """Every [[inject]] entry validated against the catalogue (and the schedule's tasks, when given)."""
+    messages = [m.name for m in catalogue.messages]
+    signals = {m.name: [s.name for s in m.signals if s.name != "counter"] for m in catalogue.messages}
+    out = []
+    for n, raw in enumerate(resolved.get("inject", [])):
+        where = f"[[inject]] #{n}"
+        try:
+            f = parse_fault(raw, where, messages=messages, signals=signals, nodes=BUS_NODES, tasks=tasks)
+        except FaultError as exc:
+            raise ConfigError(str(exc)) from None
+        msg = f.params.get("message")
+        if f.owner == "plant" and msg is not None and "PLANT" not in catalogue.message(msg).senders:
+            raise ConfigError(f"{where}: message = {msg!r} is not a plant sensor message (sensor faults hit those)")
+        if f.kind == "overrun" and not f.params["frames"] and f.at_ns is None:
+            raise ConfigError(f"{where}: an overrun needs frames = [...] or at_s")
+        if f.at_ns is None and f.kind != "overrun":
+            raise ConfigError(f"{where}: kind {f.kind!r} needs at_s (simulation time the fault starts)")
+        out.append(f)
+    return out
+
+
+def overrun_injection(f: Fault, period_ns: int) -> Injection:
+    """An overrun fault as the executive applies it: extra CPU in a set of minor frames."""
+    frames = set(f.params["frames"])
+    if f.at_ns is not None:
+        first = f.at_ns // period_ns
+        frames.update(range(first, first + frames_for(f.duration_ns, period_ns)))
+    return Injection("overrun", str(f.params["task"]), frozenset(frames), round(float(f.params["extra_us"]) * 1000))
 
 
 def resolve_cost_model(name: str, scale: float, schedule: Schedule, mode: str) -> str:

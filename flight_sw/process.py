@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from bus import rtclock
@@ -14,7 +16,8 @@ from bus.catalogue import load_catalogue
 from bus.node import BusConnectionError, BusNode
 from bus.schema import ConfigError
 from bus.telemetry import REC_FINAL, REC_HELLO, TelemetryLink, pack_json
-from bus.wire import FSW_NODE_ID, pack_frames
+from bus.wire import FSW_NODE_ID, PLANT_NODE_ID, pack_frames
+from flight_sw.apps.mavlink.task import MavlinkTask
 from flight_sw.config import build_flight_software
 from flight_sw.executive.executive import Executive, host_wall
 from flight_sw.executive.task import EVENT_INFO, EVENT_WARNING
@@ -25,6 +28,7 @@ from flight_sw.executive.timesource import (
     TimeSource,
     expected_inputs,
 )
+from flight_sw.mavlink.link import MavlinkLink
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -93,6 +97,7 @@ def main(argv: list[str] | None = None) -> int:
         sim_clock=sim_clock,
         cost_model=fsw.cost_model if sim_clock is None else host_wall,
     )
+    link = _ground_link(ex, fsw.tasks.get("mavlink"), catalogue, node, tel, sim_clock, fsw.spin_ns, notes)
     tel.put(pack_json(REC_HELLO, 0, {**fsw.hello(ex.task_names, run["mode"]), "pid": os.getpid()}))
     ex.event(
         EVENT_INFO,
@@ -104,6 +109,10 @@ def main(argv: list[str] | None = None) -> int:
     for name, text, level in notes:
         ex.event(level, name, text, t_ns=0)
     tel.flush()
+    # Everything built so far lives for the whole run: out of the collector's sight, so that a full
+    # collection in flight (which would walk it all) costs microseconds, not a millisecond in some task.
+    gc.collect()
+    gc.freeze()
     t0 = time.perf_counter()
     try:
         end = source.run(ex)
@@ -112,6 +121,8 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.perf_counter() - t0
     t_end = ex.next_frame * ex.period_ns
     ex.event(EVENT_INFO if end.ok else EVENT_WARNING, "executive_end", f"executive stopped: {end.text}", t_ns=t_end)
+    if link is not None:
+        link.close(t_end)  # its last packets (the end's STATUSTEXT, a final HEARTBEAT) before the last flush
     ex.finish(t_end)
     tel.put(
         pack_json(
@@ -127,6 +138,8 @@ def main(argv: list[str] | None = None) -> int:
                 "ok": end.ok,
                 "end": end.text,
                 "task_results": fsw.task_summaries(),
+                **({"mavlink": link.summary()} if link is not None else {}),
+                "stopped_by_ground": ex.stop_reason is not None,
             },
         )
     )
@@ -136,3 +149,42 @@ def main(argv: list[str] | None = None) -> int:
         print(f"fswemu fsw: stopping: {end.text}", file=sys.stderr)
         return 3
     return 0
+
+
+def _ground_link(
+    ex: Executive,
+    task: object,
+    catalogue: object,
+    node: BusNode,
+    tel: TelemetryLink,
+    sim_clock: Callable[[], int] | None,
+    spin_ns: int,
+    notes: list[tuple[str, str, int]],
+) -> MavlinkLink | None:
+    """The MAVLink ground link, when the mavlink task is scheduled and [mavlink] enabled (docs/mavlink.md)."""
+    if not isinstance(task, MavlinkTask) or not task.cfg["enabled"]:
+        return None
+    try:
+        link = MavlinkLink(
+            ex,
+            task,
+            catalogue,
+            node=node,
+            telemetry=tel,
+            sim_clock=sim_clock,
+            # realtime: the link's work ends this long before the next frame's wake-up (its spin, and a margin)
+            guard_ns=spin_ns + 100_000,
+            nodes_by_id={**node.nodes, FSW_NODE_ID: "fsw", PLANT_NODE_ID: "plant"},
+        )
+    except OSError as exc:  # the run goes on without a ground link
+        notes.append(("mavlink_unavailable", f"no ground link on {task.cfg['url']}: {exc}", EVENT_WARNING))
+        return None
+    notes.append(
+        (
+            "mavlink_link",
+            f"ground link on {task.cfg['url']} (MAVLink 2, system {task.cfg['system_id']}, "
+            f"{len(link.params)} parameters)",
+            EVENT_INFO,
+        )
+    )
+    return link

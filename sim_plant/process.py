@@ -37,11 +37,13 @@ from bus.wire import (
     FRAME_HEADER,
     FRAME_HEADER_SIZE,
     PACKET_HEADER_SIZE,
+    PKT_CONTROL,
     PKT_FRAMES,
     PKT_NODE,
     PLANT_NODE_ID,
     unpack_json,
 )
+from sim_plant.faults import PLANT_CRASH_STATUS, FaultError, PlantFaults
 from sim_plant.integrator import integrate
 from sim_plant.model import PlantModel
 
@@ -164,12 +166,63 @@ class Plant:
             for k in range(cycle)
         ]
         self._discrete = [type(m).discrete_update is not PlantModel.discrete_update for m in self.models]
+        # Faults: the scenario's sensor, SYNC and plant faults (the others belong to the hub and the fsw).
+        self.faults = PlantFaults(catalogue, int(run["seed"]), self._fault_event)
+        for n, raw in enumerate(resolved.get("inject", [])):
+            try:
+                self.faults.add(raw, f"[[inject]] #{n}", 0)
+            except FaultError as exc:
+                raise ConfigError(str(exc)) from None
+        self._done_upto = -1  # highest tick the flight software has answered with FRAME_DONE
+        self._no_wait = False  # this tick's SYNC was lost or garbled: the fsw will not answer it
         # Models whose inputs act only from the next tick (set points latched on SYNC) advance over the whole
         # tick in their own steps, however the other models' integration is split at frame deliveries.
         self._latched = [bool(getattr(m, "latched_inputs", False)) for m in self.models]
 
     # -- shared pieces ---------------------------------------------------------------------------
+    def _fault_event(self, level: int, name: str, text: str, t_ns: int) -> None:
+        self._tel.put(pack_json(REC_EVENT, t_ns, {"level": level, "name": name, "text": text, "task": "", "frame": -1}))
+
+    def control(self, msg: dict[str, Any], t_ns: int) -> None:
+        """A run-time fault request forwarded by the hub: the plant arms its own kinds, from ``t_ns``."""
+        if msg.get("op") != "inject" or not isinstance(msg.get("fault"), dict):
+            return
+        try:
+            f = self.faults.add(msg["fault"], "run-time fault", t_ns)
+        except FaultError as exc:
+            self._fault_event(3, "fault_refused", str(exc), t_ns)
+            return
+        if f is not None:
+            self._fault_event(2, "fault_armed", f"run-time fault armed: {f.describe()}", t_ns)
+
+    def tick_complete(self, k: int) -> bool:
+        """Nothing more to wait for in tick k: FRAME_DONE k (or a later one) is in, or SYNC k never went out."""
+        return self._no_wait or self._done_upto >= k
+
+    def _faulty_sensor_frames(self, k: int, t_ns: int, last: bool) -> list[tuple[int, int, int, bytes]]:
+        out = []
+        faults = self.faults
+        for s in self._due[k % len(self._due)]:
+            spec = s.spec
+            clean = self.models[s.model].sensors(spec.name, t_ns, self.states[s.model])
+            vals, ctr, resend = faults.sensor(spec, clean, t_ns, s.counter)
+            data = resend if resend is not None else spec.encode_c(vals, ctr)
+            faults.sent(spec.name, data, ctr)
+            out.append((t_ns, s.key[0], s.key[1], data))
+            if resend is None:
+                s.counter = (s.counter + 1) & 0xF
+        tick = faults.sync_tick(k, t_ns)
+        self._no_wait = tick != k
+        ctr = self._sync_ctr
+        self._sync_ctr = (ctr + 1) & 0xF  # a lost SYNC was sent and lost: its counter value is used up
+        if tick is None:
+            return out
+        sync = self.sync.encode_c((tick & 0xFFFFFFFF, len(out), 1 if last else 0), ctr)
+        return [(t_ns, self.sync.frame_id, _flags(self.sync), sync), *out]
+
     def sensor_frames(self, k: int, t_ns: int, last: bool = False) -> list[tuple[int, int, int, bytes]]:
+        if self.faults.any:
+            return self._faulty_sensor_frames(k, t_ns, last)
         out = []
         models = self.models
         states = self.states
@@ -247,7 +300,10 @@ class Plant:
             off += length
             key = can_id | (1 << 31 if flags & FLAG_EXTENDED else 0)
             if key == self.frame_done_key and length == self.frame_done.length:
-                if on_done is not None and int(self.frame_done.decode(data)[0]) == on_done & 0xFFFFFFFF:
+                tick = int(self.frame_done.decode(data)[0])
+                if tick > self._done_upto:
+                    self._done_upto = tick
+                if on_done is not None and tick >= on_done & 0xFFFFFFFF:
                     done = True
                 continue
             act = self.actuators.get(key)
@@ -264,16 +320,27 @@ class Plant:
         """Log the truth at t_k and return tick k's frames (SYNC first); SYNC says if this is the last tick."""
         t_k = k * self.tick_ns
         self.log_truth(self._tel, t_k)
+        if self.faults.any:
+            self._plant_fault(t_k)
         last = k + 1 >= self.n_ticks or any(m.finished(t_k, x) for m, x in zip(self.models, self.states, strict=True))
         if last:
             self.ticks_run = k + 1
         return self.sensor_frames(k, t_k, last)
 
+    def _plant_fault(self, t_ns: int) -> None:
+        what = self.faults.begin_tick(t_ns)
+        if what == "crash":
+            self._tel.flush()  # what was recorded up to the crash stays recorded
+            os._exit(PLANT_CRASH_STATUS)
+        if what == "stall":
+            self._tel.flush()
+            time.sleep(self.faults.stall_s())
+
     def feed(self, pkt: bytes, k: int) -> bool:
-        """A FRAMES packet during tick k: hold its actuator frames; True once FRAME_DONE k is in it."""
+        """A FRAMES packet during tick k: hold its actuator frames; True once tick k needs no more waiting."""
         changes, done = self.decode_actuators(pkt, k)
         self._pending.extend(changes)
-        return done
+        return done or self.tick_complete(k)
 
     def end_tick(self, k: int) -> None:
         """Integrate over tick k with the actuator frames delivered up to t_{k+1}."""
@@ -313,7 +380,7 @@ class Plant:
         k = 0
         while k < self.ticks_run:
             send(self.begin_tick(k))
-            while True:
+            while not self.tick_complete(k):
                 pkt = recv()
                 if not pkt:
                     return "the bus hub closed the connection"
@@ -323,7 +390,14 @@ class Plant:
                 elif pkt[0] == PKT_NODE:
                     info = unpack_json(pkt)
                     if info.get("event") == "left" and info.get("name") == "fsw":
+                        if info.get("why") == "left" and self._done_upto >= k - 1:
+                            # An orderly leave with every earlier tick answered: the flight software ended
+                            # the run at a frame boundary (a ground abort).
+                            self.ticks_run = k
+                            return None
                         return f"the flight software left the bus at tick {k} ({info.get('why', 'gone')})"
+                elif pkt[0] == PKT_CONTROL:
+                    self.control(unpack_json(pkt), (k + 1) * self.tick_ns)
             self.end_tick(k)
             k += 1
         return None
@@ -365,10 +439,14 @@ class Plant:
                         # plant that fell behind the wall clock ends here rather than fail the run.
                         self.ticks_run = k
                         break
+                elif pkt[0] == PKT_CONTROL:
+                    self.control(unpack_json(pkt), k * tick)
             if self.ticks_run == k:
                 break
             t_k = k * tick
             self.log_truth(tel, t_k)
+            if self.faults.any:
+                self._plant_fault(t_k)
             node.send_frames([(t_now, cid, fl, data) for _t, cid, fl, data in self.sensor_frames(k, t_k, last)])
             self.advance(t_k, t_k + tick, [])
             if t_k >= next_flush:

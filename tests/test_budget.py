@@ -17,7 +17,7 @@ from tools.scenario import load_scenario, scenario_catalogue
 from tools.testing import Run, run_scenario
 
 ALL = REPO / "scenarios" / "all.toml"
-TASKS = {"robot_joint", "lateral_law", "attitude_ref", "guidance", "housekeeping"}
+TASKS = {"robot_joint", "lateral_law", "attitude_ref", "guidance", "housekeeping", "mavlink"}
 
 
 @pytest.fixture(scope="module")

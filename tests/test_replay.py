@@ -130,7 +130,7 @@ def test_diff_two_runs_names_the_changed_key_and_the_signals(lateral_log: Path, 
     assert [d["key"] for d in rep["configuration"]] == ["lateral_law.design"]
     assert "lateral_law.G" in {d["key"] for d in rep["parameters"]}
     assert not rep["signals"]["aircraft.phi"]["identical"]
-    assert set(rep["timing"]) == {"lateral_law", "attitude_ref", "housekeeping"}
+    assert set(rep["timing"]) == {"lateral_law", "attitude_ref", "housekeeping", "mavlink"}
     text = report.read_text()
     assert text.count("data:image/png;base64,") >= 1 and "lateral_law.design" in text
     same = fswemu("diff", str(lateral_log), str(lateral_log), "--json")

@@ -33,6 +33,8 @@ READY = 500_000  # the frame's inputs are in 0.5 ms into the frame
 
 CAT: Catalogue = load_catalogue()
 RESOLVED = load_scenario(REPO / "scenarios" / "lateral.toml").resolved
+# The synthetic frames here repeat their payloads: the shipped stuck-sensor monitor would refuse them.
+RESOLVED["monitor"] = {k: v for k, v in RESOLVED.get("monitor", {}).items() if k != "frozen_frames"}
 # These tests check the law u_c = G z on the values the bus carried; the default feed-through
 # handling ("solve") is checked on its own below.
 RESOLVED["lateral_law"]["feedthrough"] = "delay"

@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bus.catalogue import CatalogueError, load_catalogue
-from bus.wire import FLAG_EXTENDED, FRAME_HEADER, PACKET_HEADER, PKT_FRAMES, pack_frames
+from bus.wire import FLAG_ERROR, FLAG_EXTENDED, FRAME_HEADER, PACKET_HEADER, PKT_FRAMES, pack_frames
 from flight_sw.executive.counters import Counters
 from flight_sw.executive.inputs import NEVER, InputTable
 from flight_sw.executive.task import EVENT_WARNING, Input
@@ -358,3 +358,20 @@ def test_bind_unknown_signal() -> None:
         tb.t.bind([Input("AIR_RATES.q", 10)], "t")
     with pytest.raises(CatalogueError, match="NOPE"):
         tb.t.bind([Input("NOPE.p", 10)], "t")
+
+
+def test_an_identifier_too_wide_for_its_format_is_unknown() -> None:
+    # Extended messages are keyed id | 1 << 31: a standard frame with bit 31 set must not alias one.
+    tb = Table()
+    pkt = stamped(pack_frames(1, [(0, RATES.frame_id | (1 << 31), 0, rates(0.1, 0.1, 0))]), 0)
+    tb.t.ingest(pkt)
+    assert tb.counters.unknown_id_frames == 1 and tb.rx("AIR_RATES") == NEVER
+
+
+def test_error_frames_are_counted_not_decoded() -> None:
+    # CAN_ERR_TRX (0x10) has SYNC's identifier and length: as data it would be taken for a SYNC.
+    tb = Table()
+    pkt = stamped(pack_frames(1, [(0, 0x10, FLAG_ERROR, bytes(8)), (0, 0x40, FLAG_ERROR, bytes(8))]), 0)
+    tb.t.ingest(pkt)
+    assert tb.counters.bus_errors == 1 and tb.counters.bus_off_events == 1 and tb.rx("SYNC") == NEVER
+    assert [e[1] for e in tb.events] == ["bus_error", "bus_off"]

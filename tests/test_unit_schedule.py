@@ -49,7 +49,7 @@ def test_lateral_table_shape(lateral: Schedule) -> None:
     assert lateral.major_frame_ns == 1_000_000_000
     assert lateral.slots_per_major == 100
     assert lateral.hyperperiod == 100
-    assert lateral.tasks == ("lateral_law", "attitude_ref", "housekeeping")
+    assert lateral.tasks == ("lateral_law", "attitude_ref", "housekeeping", "mavlink")
     assert lateral.path == LATERAL
     assert "housekeeping" in lateral.text
 
@@ -76,8 +76,9 @@ def test_lateral_periods_budgets_and_essential(lateral: Schedule) -> None:
     assert lateral.budget_ns("lateral_law") == 1_000_000
     assert lateral.budget_ns("attitude_ref") == 500_000
     assert lateral.budget_ns("housekeeping") == 1_000_000
+    assert lateral.task_period_ns("mavlink") == 100_000_000  # the ground link's telemetry, 10 Hz
     ess = {a.task: a.essential for a in lateral.activities}
-    assert ess == {"lateral_law": True, "attitude_ref": False, "housekeeping": True}
+    assert ess == {"lateral_law": True, "attitude_ref": False, "housekeeping": True, "mavlink": False}
     with pytest.raises(KeyError):
         lateral.task_period_ns("nope")
 

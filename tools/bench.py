@@ -27,6 +27,7 @@ LATERAL = REPO / "scenarios" / "lateral.toml"
 ROBOT = REPO / "scenarios" / "robot.toml"
 ALL = REPO / "scenarios" / "all.toml"
 BENCH_1KHZ = REPO / "schedules" / "bench_1khz.toml"
+BENCH_1KHZ_MAVLINK = REPO / "schedules" / "bench_1khz_mavlink.toml"
 
 TARGETS = {
     "lockstep_frames_per_s": (">=", 20_000.0),
@@ -42,6 +43,7 @@ TARGETS = {
     "robot_realtime_factor": (">=", 3.0),
     "budget_10min_log_s": ("<=", 10.0),
     "replay_realtime_factor": (">=", 50.0),
+    "mavlink_lateness_p99_delta_us": ("<=", 10.0),
 }
 
 
@@ -312,6 +314,89 @@ def replay_speed(duration_s: float) -> dict[str, float]:
     return {"end_to_end": duration_s / wall, "in_process": duration_s / inproc}
 
 
+class _GroundStation:
+    """A UDP socket that takes in what the link sends (so that the packets are really received), counting."""
+
+    def __init__(self) -> None:
+        import socket
+        import threading
+
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.2)
+        self.port = int(self.sock.getsockname()[1])
+        self.packets = 0
+        self._stop = False
+        self._thread = threading.Thread(target=self._rx, daemon=True)
+        self._thread.start()
+
+    def _rx(self) -> None:
+        cpus = _cpus()
+        if len(cpus) > 1:
+            # off the flight software's core (fswemu run gives it one of its own in realtime), as a ground
+            # station process would be
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(0, {cpus[0]})
+        while not self._stop:
+            try:
+                self.sock.recv(65536)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            self.packets += 1
+
+    def close(self) -> None:
+        self._stop = True
+        self._thread.join(2.0)
+        self.sock.close()
+
+
+def mavlink(duration_s: float, repeats: int, schedule: Path | None = None) -> dict[str, Any]:
+    """Realtime lateral.toml with the ground link off and on (streaming at its default rates to a listening
+    socket), run in turns: frame-start lateness p50/p99 of each (medians over the runs), the p99 delta, and
+    the link's own time after each frame (its post-frame hook, wall)."""
+    gs = _GroundStation()
+    base = [str(LATERAL), "--mode", "realtime", "--duration", str(duration_s)]
+    if schedule is not None:
+        base += ["--set", f"executive.schedule={json.dumps(str(schedule))}"]
+    off: list[dict[str, Any]] = []
+    on: list[dict[str, Any]] = []
+    try:
+        for i in range(repeats):
+            # alternate the order, so that a drift of the machine does not favour one side
+            for enabled in ((False, True) if i % 2 == 0 else (True, False)):
+                args = [*base, "--set", f"mavlink.enabled={'true' if enabled else 'false'}"]
+                if enabled:
+                    args += ["--set", f'mavlink.url="udpout:127.0.0.1:{gs.port}"']
+                (on if enabled else off).append(_run(args))
+    finally:
+        gs.close()
+
+    def med(runs: list[dict[str, Any]], key: str) -> float:
+        return float(statistics.median(float(r["frame_start_lateness_us"][key]) for r in runs))
+
+    post = [r["mavlink"]["post_frame_us"] for r in on]
+    res: dict[str, Any] = {
+        "off_p50_us": med(off, "p50"),
+        "off_p99_us": med(off, "p99"),
+        "on_p50_us": med(on, "p50"),
+        "on_p99_us": med(on, "p99"),
+        "post_frame_mean_us": float(statistics.median(p["mean"] for p in post)),
+        "post_frame_p99_us": float(statistics.median(p["p99"] for p in post)),
+        "post_frame_max_us": float(max(p["max"] for p in post)),
+        "packets_sent": sum(int(r["mavlink"]["tx_packets"]) for r in on),
+        "datagrams_received": gs.packets,
+        "datagrams_sent": sum(int(r["mavlink"]["tx_datagrams"]) for r in on),
+        "deferred_frames": sum(int(r["mavlink"]["deferred_frames"]) for r in on),
+        "runs": repeats,
+        "off_p99_each_us": [r["frame_start_lateness_us"]["p99"] for r in off],
+        "on_p99_each_us": [r["frame_start_lateness_us"]["p99"] for r in on],
+    }
+    res["delta_p99_us"] = res["on_p99_us"] - res["off_p99_us"]
+    return res
+
+
 def _median(fn: Callable[[], float], repeats: int) -> tuple[float, list[float]]:
     vals = [fn() for _ in range(repeats)]
     return statistics.median(vals), vals
@@ -319,7 +404,9 @@ def _median(fn: Callable[[], float], repeats: int) -> tuple[float, list[float]]:
 
 def bench(*, as_json: bool = False, quick: bool = False, only: list[str] | None = None) -> int:
     reps = 1 if quick else 3
-    every = ["ipc", "lockstep", "hub", "mcap", "codec", "design", "realtime", "mc", "robot", "budget", "replay"]
+    every = [
+        "ipc", "lockstep", "hub", "mcap", "codec", "design", "realtime", "mc", "robot", "budget", "replay", "mavlink",
+    ]  # fmt: skip
     want = set(only or every)
     res: dict[str, Any] = {"machine": {"cpus": len(_cpus()), "python": sys.version.split()[0]}, "repeats": reps}
     spread: dict[str, list[float]] = {}
@@ -425,6 +512,28 @@ def bench(*, as_json: bool = False, quick: bool = False, only: list[str] | None 
         say(
             f"fswemu replay of lateral.toml (100 Hz): {res['replay_realtime_factor']:.0f}x real time for the whole "
             f"command, {res['replay_in_process_realtime_factor']:.0f}x in process"
+        )
+    if "mavlink" in want:
+        dur = 3.0 if quick else 10.0
+        for label, sched, key in (
+            ("100 Hz, lateral.toml as shipped", None, "mavlink"),
+            ("1 kHz, schedules/bench_1khz_mavlink.toml", BENCH_1KHZ_MAVLINK, "mavlink_1khz"),
+        ):
+            if quick and sched is not None:
+                continue
+            # the p99 of one 10 s run moves by tens of µs on this VM: more pairs than the other figures
+            m = mavlink(dur, reps if quick else 5, sched)
+            res[key] = {k: round(v, 2) if isinstance(v, float) else v for k, v in m.items()}
+            say(
+                f"MAVLink ground link, realtime {label}, {m['runs']} x {dur:g} s each way: frame-start lateness "
+                f"p50/p99 without {m['off_p50_us']:.1f}/{m['off_p99_us']:.1f} µs, with "
+                f"{m['on_p50_us']:.1f}/{m['on_p99_us']:.1f} µs (p99 {m['delta_p99_us']:+.1f} µs); the link after "
+                f"each frame: mean {m['post_frame_mean_us']:.1f} µs, p99 {m['post_frame_p99_us']:.1f} µs, "
+                f"max {m['post_frame_max_us']:.0f} µs; {m['packets_sent']} packets, "
+                f"{m['datagrams_received']} datagrams received"
+            )
+        res["mavlink_lateness_p99_delta_us"] = max(
+            res[k]["delta_p99_us"] for k in ("mavlink", "mavlink_1khz") if k in res
         )
     if "ipc_floor_frames_per_s" in res and "lockstep_frames_per_s" in res:
         res["lockstep_to_floor_ratio"] = res["lockstep_frames_per_s"] / res["ipc_floor_frames_per_s"]

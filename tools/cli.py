@@ -507,11 +507,21 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("dst", help="repaired .mcap to write")
     s.set_defaults(fn=_cmd_salvage)
 
+    from tools.faults import add_parser as add_faults
+    from tools.inject import add_parser as add_inject
+
+    add_inject(sub)
+    add_faults(sub)
+
     b = sub.add_parser("bench", help="benchmarks, measured side by side in one run")
     b.add_argument("--json", action="store_true", help="print the results as JSON")
     b.add_argument("--quick", action="store_true", help="shorter runs (noisier figures)")
     b.add_argument("--only", action="append", metavar="NAME", help="run only these benchmarks (repeatable)")
     b.set_defaults(fn=_cmd_bench)
+
+    from tools.fuzz import add_parser as add_fuzz
+
+    add_fuzz(sub)
     return ap
 
 

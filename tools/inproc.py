@@ -105,7 +105,7 @@ def run_inprocess(
     k = 0
     while k < plant.ticks_run:
         barrier.feed(wire(PLANT_NODE_ID, plant.begin_tick(k)))
-        while True:
+        while not plant.tick_complete(k):
             if not to_plant:
                 raise InprocError(f"tick {k}: the flight software did not answer with FRAME_DONE {k}")
             if plant.feed(to_plant.popleft(), k):

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import json
 import math
+import struct
+from pathlib import Path
 from typing import Any, BinaryIO
 
 import msgspec
@@ -34,18 +36,22 @@ from bus.telemetry import (
     FRM_SKIPPED,
     FRM_TARGET_OVERRUN,
     JSON_BODY,
+    MAV_RX,
+    MAVLINK_BODY,
     REC_COUNTERS,
     REC_EVENT,
     REC_FINAL,
     REC_FRAME,
     REC_HELLO,
+    REC_MAVLINK,
     REC_ORBIT,
     REC_TIMING,
     REC_TRUTH,
+    REC_UPLINK,
     TIMING_BODY,
     TRUTH_BODY,
 )
-from bus.wire import FLAG_EXTENDED, FLAG_FD, FRAME_HEADER, FRAME_HEADER_SIZE, PACKET_HEADER_SIZE
+from bus.wire import FLAG_ERROR, FLAG_EXTENDED, FLAG_FD, FRAME_HEADER, FRAME_HEADER_SIZE, PACKET_HEADER_SIZE
 from tools.runlog.writer import McapWriter
 from tools.runstats import RunStats
 
@@ -145,11 +151,30 @@ FRAME_FIELDS = {
     "last_seq": "i",
     "inputs": "i",
 }
+UPLINK_FIELDS = {"t_ns": "i", "frame": "i", "action": "s", "name": "s", "old": "n", "new": "n", "text": "s"}
+MAVLINK_SCHEMA = json.dumps(
+    {
+        "title": "fswemu.Mavlink",
+        "description": "One MAVLink packet of the ground link (t_ns: simulation time it was sent or taken in); "
+        "fields as pymavlink decodes them",
+        "type": "object",
+        "properties": {
+            "t_ns": {"type": "integer"},
+            "msg": {"type": "string"},
+            "sysid": {"type": "integer"},
+            "compid": {"type": "integer"},
+            "seq": {"type": "integer"},
+            "fields": {"type": "object"},
+        },
+    }
+).encode()
+TLOG_STAMP = struct.Struct(">Q")
 CAN_FIELDS = {
     "t_ns": "i",
     "id": "i",
     "extended": "b",
     "fd": "b",
+    "error": "b",
     "dlc": "i",
     "data": "s",
     "sender": "s",
@@ -160,8 +185,25 @@ CAN_FIELDS = {
 
 
 class RunLogger:
-    def __init__(self, stream: BinaryIO, catalogue: Catalogue, *, bitrate: int, data_bitrate: int) -> None:
+    def __init__(
+        self,
+        stream: BinaryIO,
+        catalogue: Catalogue,
+        *,
+        bitrate: int,
+        data_bitrate: int,
+        tlog_path: str | Path | None = None,
+    ) -> None:
         self.w = McapWriter(stream, profile="", library="fswemu", chunk_span_ns=1_000_000_000)
+        # The ground link's traffic, if there is one: /mavlink/tx, /mavlink/rx and a standard .tlog (opened at
+        # its first packet, so that a run without the link leaves no empty file).
+        self.tlog_path = Path(tlog_path) if tlog_path is not None else None
+        self._tlog: BinaryIO | None = None
+        self._mav_ch: dict[int, int] = {}
+        self._mav_parser: Any = None
+        self._uplink_ch = -1
+        self.uplink: list[dict[str, Any]] = []  # ground commands as the flight software applied them
+        self.mavlink_packets = {"tx": 0, "rx": 0}
         self.catalogue = catalogue
         self.stats = RunStats()
         self.bus = BusModel(bitrate, data_bitrate)
@@ -275,6 +317,7 @@ class RunLogger:
                         "id": can_id,
                         "extended": bool(flags & FLAG_EXTENDED),
                         "fd": bool(flags & FLAG_FD),
+                        "error": bool(flags & FLAG_ERROR),
                         "dlc": length,
                         "data": data.hex(),
                         "sender": names.get(sender, str(sender)),
@@ -302,6 +345,15 @@ class RunLogger:
             f"{info.get('role')} {info.get('name')!r} (node {nid}) {info.get('event')} the bus"
             + (f": {info['why']}" if info.get("why") else ""),
         )
+
+    def on_fault_notice(self, note: dict[str, Any]) -> None:
+        """The hub took up (or ended) a bus fault: an event at the fault's simulation time."""
+        fault = note.get("fault") or {}
+        kind = str(fault.get("kind", "?"))
+        t = note.get("t_ns")
+        t_ns = int(t) if isinstance(t, int) and not isinstance(t, bool) and t >= 0 else self.latest_t_ns
+        name = f"injected_{kind}" if note.get("state") == "start" else "fault_end"
+        self._log(self.run_events_ch, t_ns, 2, name, str(note.get("text", kind)), "hub")
 
     # -- telemetry ---------------------------------------------------------------------------------
     def on_record(self, source: str, rec: bytes) -> str:
@@ -379,6 +431,9 @@ class RunLogger:
             if t_sched > self.latest_t_ns:
                 self.latest_t_ns = t_sched
             return source
+        if rtype == REC_MAVLINK:
+            self._on_mavlink(rec)
+            return source
         if rtype == REC_TRUTH:
             _t, mi, t_ns = TRUTH_BODY.unpack_from(rec)
             vals = memoryview(rec)[TRUTH_BODY.size :].cast("d")
@@ -453,11 +508,68 @@ class RunLogger:
         elif rtype == REC_ORBIT:
             self.results.update(obj)
             self.metadata("results", obj)
+        elif rtype == REC_UPLINK:
+            if self._uplink_ch < 0:
+                self._uplink_ch = self._channel(
+                    "/fsw/uplink",
+                    "fswemu.Uplink",
+                    _obj_schema(
+                        "fswemu.Uplink",
+                        UPLINK_FIELDS,
+                        "A ground command as the flight software applied it: frame = the first minor frame it held "
+                        "for; param_set: name, old, new",
+                    ),
+                )
+            obj = {"t_ns": t_ns, **obj}
+            self.w.add_message(self._uplink_ch, t_ns, encode(obj))
+            self.uplink.append(obj)
         return source
+
+    def _on_mavlink(self, rec: bytes) -> None:
+        """One ground-link packet: decoded into /mavlink/tx or /mavlink/rx, and its bytes into the .tlog."""
+        _t, t_ns, direction = MAVLINK_BODY.unpack_from(rec)
+        raw = rec[MAVLINK_BODY.size :]
+        if self._mav_parser is None:
+            from pymavlink.dialects.v20 import common
+
+            self._mav_parser = common.MAVLink(None)
+        try:
+            msg = self._mav_parser.decode(bytearray(raw))
+        except Exception:  # not a MAVLink packet (a ground station's garbage): logged as such, not in the tlog
+            msg = None
+        key = MAV_RX if direction == MAV_RX else 0
+        ch = self._mav_ch.get(key)
+        if ch is None:
+            topic = "/mavlink/rx" if key == MAV_RX else "/mavlink/tx"
+            ch = self._mav_ch[key] = self._channel(topic, "fswemu.Mavlink", MAVLINK_SCHEMA)
+        self.mavlink_packets["rx" if key == MAV_RX else "tx"] += 1
+        if msg is None:
+            obj: dict[str, Any] = {"t_ns": t_ns, "msg": "BAD_DATA", "sysid": 0, "compid": 0, "seq": 0}
+            obj["fields"] = {"data": raw.hex()}
+        else:
+            fields = msg.to_dict()
+            fields.pop("mavpackettype", None)
+            obj = {
+                "t_ns": t_ns,
+                "msg": msg.get_type(),
+                "sysid": msg.get_srcSystem(),
+                "compid": msg.get_srcComponent(),
+                "seq": msg.get_seq(),
+                "fields": {k: (v.hex() if isinstance(v, bytes | bytearray) else v) for k, v in fields.items()},
+            }
+            if self.tlog_path is not None:
+                if self._tlog is None:
+                    self._tlog = open(self.tlog_path, "wb")  # noqa: SIM115 - closed in finish()
+                # the standard tlog record: big-endian µs timestamp (simulation time), then the packet
+                self._tlog.write(TLOG_STAMP.pack(t_ns // 1000) + raw)
+        self.w.add_message(ch, t_ns, encode(obj))
 
     def finish(self, summary: dict[str, Any]) -> None:
         self.metadata("summary", summary)
         self.w.finish()
+        if self._tlog is not None:
+            self._tlog.close()
+            self._tlog = None
 
 
 def _json_encoder_for(m: MessageSpec) -> Any:

@@ -34,8 +34,17 @@ import msgspec
 from bus.catalogue import Catalogue, load_catalogue
 from bus.schema import ConfigError
 from bus.telemetry import REC_HELLO, RecordReader, TelemetryLink, pack_json
-from bus.wire import FLAG_BRS, FLAG_EXTENDED, FLAG_FD, FRAME_HEADER, PACKET_HEADER, PKT_FRAMES, PLANT_NODE_ID
-from tools.runlog.reader import NotMcapError, iter_topic_data, read_attachments, read_summary
+from bus.wire import (
+    FLAG_BRS,
+    FLAG_ERROR,
+    FLAG_EXTENDED,
+    FLAG_FD,
+    FRAME_HEADER,
+    PACKET_HEADER,
+    PKT_FRAMES,
+    PLANT_NODE_ID,
+)
+from tools.runlog.reader import iter_topic_data, log_error_text, read_attachments, read_summary
 
 
 class ReplayError(ValueError):
@@ -65,6 +74,8 @@ class Recorded:
     # and each activation's measured execution time per task, in order
     frames: list[tuple[int, int, int, bool, bool, int]] = field(default_factory=list)
     exec_ns: dict[str, list[int]] = field(default_factory=dict)
+    # ground commands (MAVLink) as the flight software applied them: /fsw/uplink, re-applied at the same frames
+    uplink: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def realtime(self) -> bool:
@@ -72,16 +83,24 @@ class Recorded:
 
 
 def _flags(m: dict[str, Any]) -> int:
-    return (FLAG_EXTENDED if m.get("extended") else 0) | (FLAG_FD | FLAG_BRS if m.get("fd") else 0)
+    return (
+        (FLAG_EXTENDED if m.get("extended") else 0)
+        | (FLAG_FD | FLAG_BRS if m.get("fd") else 0)
+        | (FLAG_ERROR if m.get("error") else 0)
+    )
 
 
 def load_recorded(path: Path, sets: Sequence[str] = ()) -> Recorded:
     try:
-        summ = read_summary(path)
-    except FileNotFoundError:
-        raise ReplayError(f"{path}: no such file") from None
-    except NotMcapError as exc:
-        raise ReplayError(f"{path}: not an MCAP log ({exc})") from None
+        return _load_recorded(path, sets)
+    except ReplayError:
+        raise
+    except (FileNotFoundError, msgspec.DecodeError, KeyError, TypeError, ValueError) as exc:
+        raise ReplayError(log_error_text(path, exc)) from None
+
+
+def _load_recorded(path: Path, sets: Sequence[str]) -> Recorded:
+    summ = read_summary(path)
     atts = read_attachments(path)
     for need in ("scenario.resolved.json", "catalogue.dbc"):
         if need not in atts:
@@ -112,10 +131,15 @@ def load_recorded(path: Path, sets: Sequence[str] = ()) -> Recorded:
         fr = Frame(
             m["t_ns"], m["tq_ns"], m["seq"], m["id"], _flags(m), bytes.fromhex(m["data"]), m["sender"], m["message"]
         )
-        (rec.plant if fr.sender == "plant" else rec.fsw if fr.sender == "fsw" else []).append(fr)
+        # everything the flight software did not send itself was its input: the plant's, and any other
+        # node's (a babbling one, a python-can tool on the bus)
+        (rec.fsw if fr.sender == "fsw" else rec.plant).append(fr)
     del raw
     rec.plant.sort(key=lambda f: f.seq)
     rec.fsw.sort(key=lambda f: f.seq)
+    rec.uplink = sorted(
+        (json.loads(data) for _topic, _t, data in iter_topic_data(path, ["/fsw/uplink"])), key=lambda u: u["frame"]
+    )
     if rec.realtime:
         # Which input frames each minor frame consumed (last_seq) and how long each activation took on this
         # host (which moved the executive's clock): what makes a realtime run replayable.
@@ -206,10 +230,44 @@ class _BusLog:
         self.logger.on_bus_frames(bytes(buf))
 
 
-def replay(rec: Recorded, logger: Any | None = None) -> tuple[list[tuple[int, int, int, int, bytes]], dict[str, int]]:
+class _UplinkReplay:
+    """The recorded ground commands, applied where the flight software applied them: a parameter change
+    before the frame it was in force from, an abort at its frame boundary (hold, resume and faults change
+    nothing a replay sees: simulation time stood still, and faults come in through the recorded frames)."""
+
+    def __init__(self, ex: Any, records: list[dict[str, Any]]) -> None:
+        from flight_sw.mavlink.params import ParamTable
+
+        self.ex = ex
+        self.params = ParamTable.collect(ex)
+        self.todo = list(records)
+
+    def __call__(self, _k: int) -> None:
+        from flight_sw.mavlink.params import ParamError
+
+        ex = self.ex
+        while self.todo and int(self.todo[0]["frame"]) <= ex.next_frame:
+            r = self.todo.pop(0)
+            if r.get("action") == "param_set":
+                try:
+                    self.params.set(str(r["name"]), float(r["new"]))
+                except (ParamError, KeyError) as exc:
+                    raise ReplayError(
+                        f"recorded parameter change at frame {r['frame']} cannot be re-applied: {exc}"
+                    ) from None
+            elif r.get("action") == "abort":
+                ex.request_stop(str(r.get("text", "ended by the ground")))
+            elif r.get("action") == "fault_armed":  # a run-time overrun, with the frames it was armed for
+                ex.control({"op": "inject", "fault": r["fault"]})
+
+
+def replay(
+    rec: Recorded, logger: Any | None = None, *, apply_uplink: bool = True
+) -> tuple[list[tuple[int, int, int, int, bytes]], dict[str, int]]:
     """Run the flight software on the recorded plant packets: its frames as (frame, tq, can_id, flags, data).
 
-    ``logger``: a tools.logsink.RunLogger that gets the replay's telemetry and bus traffic (``--out``)."""
+    ``logger``: a tools.logsink.RunLogger that gets the replay's telemetry and bus traffic (``--out``).
+    ``apply_uplink``: re-apply the recorded ground commands (parameter changes, an abort) at their frames."""
     from flight_sw.config import build_flight_software
     from flight_sw.executive.executive import Executive
     from flight_sw.executive.timesource import LockstepBarrier, expected_inputs
@@ -255,6 +313,8 @@ def replay(rec: Recorded, logger: Any | None = None) -> tuple[list[tuple[int, in
         cost_model=cost,
     )
     holder.append(ex)
+    if apply_uplink and rec.uplink:
+        ex.post_frame = _UplinkReplay(ex, rec.uplink)  # no socket: the replay's only ground is the log
     if logger is not None:
         tel.put(pack_json(REC_HELLO, 0, {**fsw.hello(ex.task_names, rec.resolved["run"]["mode"]), "replay": True}))
         logger.attach("scenario.resolved.json", json.dumps(rec.resolved, indent=1).encode(), "application/json")

@@ -44,11 +44,17 @@ import msgspec
 import numpy as np
 
 from tools.info import meta_value
-from tools.runlog.reader import NotMcapError, iter_topic_data, read_attachments, read_metadata, read_summary
+from tools.runlog.reader import (
+    iter_topic_data,
+    log_error_text,
+    read_attachments,
+    read_metadata,
+    read_summary,
+)
 
 LEVELS = {1: "debug", 2: "info", 3: "warning", 4: "error", 5: "fatal"}
 # Information-level events a reviewer still wants on the timeline: mode changes and phase transitions.
-MODE_EVENT = re.compile(r"mode|stage|engaged|resumed|fallback|^pa_|plane_set|injected")
+MODE_EVENT = re.compile(r"mode|stage|engaged|resumed|fallback|^pa_|plane_set|injected|^param_set|^ground_")
 
 
 def _v(key: str) -> Callable[[dict[str, Any]], float]:
@@ -107,11 +113,15 @@ def _json_array(msgs: list[bytes]) -> list[dict[str, Any]]:
 
 def load(path: Path) -> dict[str, Any]:
     try:
-        summ = read_summary(path)
-    except FileNotFoundError:
-        raise ReviewError(f"{path}: no such file") from None
-    except NotMcapError as exc:
-        raise ReviewError(f"{path}: not an MCAP log ({exc})") from None
+        return _load(path)
+    except ReviewError:
+        raise
+    except (FileNotFoundError, msgspec.DecodeError, KeyError, TypeError, ValueError) as exc:
+        raise ReviewError(log_error_text(path, exc)) from None
+
+
+def _load(path: Path) -> dict[str, Any]:
+    summ = read_summary(path)
     atts = read_attachments(path)
     resolved = json.loads(atts["scenario.resolved.json"]) if "scenario.resolved.json" in atts else {}
     cost_model = meta_value(read_metadata(path).get("fsw", {}).get("cost_model", '"ideal"'))
@@ -219,14 +229,18 @@ def timeline(run: dict[str, Any]) -> list[dict[str, Any]]:
             n = 1
 
     frames = run["records"]["/fsw/frame"]
+    # A slip is a frame that started late by a tenth of a minor frame or more: in realtime every frame
+    # starts a few µs late (the OS wake-up), which is jitter, not a slip.
+    period_us = (frames[1]["t_sched_ns"] - frames[0]["t_sched_ns"]) / 1000 if len(frames) > 1 else 0.0
+    slip_us = max(period_us / 10, 1e-9)
     fold("frame_overrun", "executive", [f["t_sched_ns"] * 1e-9 for f in frames if f[flag]], "minor frame overran")
     fold("frame_skipped", "executive", [f["t_sched_ns"] * 1e-9 for f in frames if f["skipped"]], "minor frame skipped")
     fold("barrier_miss", "executive", [f["t_sched_ns"] * 1e-9 for f in frames if f["barrier_miss"]], "input missing")
     fold(
         "frame_late",
         "executive",
-        [f["t_sched_ns"] * 1e-9 for f in frames if f["lateness_us"] > 0 and not f["skipped"]],
-        "minor frame started late (a slip)",
+        [f["t_sched_ns"] * 1e-9 for f in frames if f["lateness_us"] >= slip_us and not f["skipped"]],
+        "minor frame started late (a slip: by a tenth of a minor frame or more)",
     )
     # malformed, lost and duplicated frames are counted, not logged one by one: the counters' first rise
     last: dict[str, int] = {}

@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from bus.catalogue import load_catalogue
+from bus.faults import HANDSHAKE_MESSAGES
 from bus.node import BusConnectionError, BusNode
 from bus.schema import ConfigError
 from bus.telemetry import RecordReader
@@ -213,7 +214,11 @@ class Runner:
         started_utc = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
         stream = open(mcap_path, "wb")  # noqa: SIM115 - closed in finally after the logger finishes
         logger = RunLogger(
-            stream, self.catalogue, bitrate=resolved["bus"]["bitrate"], data_bitrate=resolved["bus"]["data_bitrate"]
+            stream,
+            self.catalogue,
+            bitrate=resolved["bus"]["bitrate"],
+            data_bitrate=resolved["bus"]["data_bitrate"],
+            tlog_path=opts.out / "run.tlog",  # the MAVLink ground link's traffic, when there is one
         )
         sel = selectors.DefaultSelector()
         failure: str | None = None
@@ -236,6 +241,8 @@ class Runner:
                         str(resolved["bus"]["bitrate"]),
                         "--data-bitrate",
                         str(resolved["bus"]["data_bitrate"]),
+                        "--handshake-ids",
+                        ",".join(str(self.catalogue.message(m).frame_id) for m in HANDSHAKE_MESSAGES),
                         "--ready-fd",
                         str(w_fd),
                     ],
@@ -296,6 +303,9 @@ class Runner:
                 file=sys.stderr,
             )
             return 130 if interrupted else 1
+        if summary.get("stopped_by_ground"):
+            # not a failure, but not the scenario's end either: say so even without a terminal
+            print(f"fswemu run: {summary.get('end')}; the log is complete: {mcap_path}", file=sys.stderr)
         return 0
 
     def _app_reports(self, summary: dict[str, Any], mcap_path: Path) -> None:
@@ -402,7 +412,9 @@ class Runner:
                             if info.get("event") == "joined":
                                 joined.add(str(info.get("name")))
                         elif pkt[0] == PKT_CONTROL:
-                            continue
+                            note = unpack_json(pkt)
+                            if note.get("op") == "fault":
+                                logger.on_fault_notice(note)
                 elif kind == "accept":
                     try:
                         conn, _ = listener.accept()
@@ -450,6 +462,7 @@ class Runner:
             if not started and {"fsw", "plant"} <= joined:
                 epoch = time.monotonic_ns() + 200_000_000  # realtime t = 0: 200 ms from now, both are waiting
                 monitor.sock.setblocking(True)
+                self._arm_bus_faults(monitor)
                 monitor.control("broadcast", message={"op": "start", "epoch_ns": epoch})
                 monitor.sock.setblocking(False)
                 started = True
@@ -480,6 +493,28 @@ class Runner:
                 rtf = sim / wall if wall > 0 else 0.0
                 sys.stderr.write(f"\r  sim {sim:8.2f} / {total:.2f} s   {rtf:8.1f}x real time   ")
                 sys.stderr.flush()
+
+    def _arm_bus_faults(self, monitor: BusNode) -> None:
+        """The scenario's bus faults go to the hub before the start: it applies them at their sim times."""
+        for f in self.fsw.faults:
+            if f.owner != "hub":
+                continue
+            req: dict[str, Any] = {"fault": f.as_dict(), "id": "arm"}
+            msg = f.params.get("message")
+            if msg is not None:
+                spec = self.catalogue.message(str(msg))
+                req.update(can_id=spec.frame_id, extended=spec.is_extended)
+            monitor.control("inject", **req)
+            while True:  # the reply says whether the hub took it (frames may arrive first: keep them)
+                pkt = monitor.recv_packet()
+                if not pkt:
+                    raise RunError("the bus hub closed the connection while faults were armed")
+                if pkt[0] == PKT_CONTROL:
+                    reply = unpack_json(pkt)
+                    if reply.get("id") == "arm":
+                        if not reply.get("ok"):
+                            raise RunError(f"the bus hub refused {f.describe()}: {reply.get('error')}")
+                        break
 
     def _label(self, name: str) -> str:
         return {"fsw": "the flight software", "plant": "the plant", "hub": "the bus hub"}.get(name, name)
@@ -578,6 +613,16 @@ class Runner:
         task_results = fsw_final.get("task_results")
         if task_results:
             summary["task_results"] = task_results
+        summary["end"] = fsw_final.get("end")  # how the flight software's run ended, in its words
+        if "mavlink" in fsw_final:
+            summary["mavlink"] = {
+                **fsw_final["mavlink"],
+                "logged_packets": logger.mavlink_packets,
+                "tlog": str(logger.tlog_path) if any(logger.mavlink_packets.values()) else None,
+                "ground_commands": logger.uplink,
+            }
+        if fsw_final.get("stopped_by_ground"):
+            summary["stopped_by_ground"] = True
         return summary
 
 

@@ -10,6 +10,7 @@ process reads, with the run parameters (tick, number of ticks, mode, seed) under
 from __future__ import annotations
 
 import copy
+import datetime
 import math
 import tomllib
 from dataclasses import dataclass
@@ -17,9 +18,10 @@ from pathlib import Path
 from typing import Any
 
 from bus.catalogue import DEFAULT_DBC
+from bus.faults import FaultError, parse_fault
 from bus.schema import ConfigError, Field, suggest, validate_section
 from flight_sw.apps.registry import TASK_NAMES, task_sections
-from flight_sw.config import EXECUTIVE_SECTION, INJECT
+from flight_sw.config import EXECUTIVE_SECTION, MONITOR_SECTION
 from flight_sw.executive.schedule import load_schedule
 from sim_plant.process import SECTION as PLANT_SECTION
 from sim_plant.process import model_sections
@@ -29,7 +31,8 @@ MODES = ("lockstep", "realtime")
 SCENARIO_SECTION = {
     "name": Field("str", "", doc="scenario name"),
     "description": Field("str", ""),
-    "duration_s": Field("float", 20.0, minimum=0.0, doc="simulated time"),
+    # The time base is int64 nanoseconds: a longer run cannot be counted in it (and overflowed to inf ticks).
+    "duration_s": Field("float", 20.0, minimum=0.0, maximum=9.2e9, doc="simulated time"),
     "seed": Field("int", 1, minimum=0, doc="seed of every random source"),
     "mode": Field("str", "lockstep", choices=MODES),
 }
@@ -53,7 +56,10 @@ MC_SECTION = {
 
 def display_path(p: Path) -> Path:
     """A path as a user would type it: relative to the working directory when under it."""
-    full = p.resolve()
+    try:
+        full = p.resolve()
+    except (OSError, RuntimeError, ValueError):  # a NUL in the name, a symlink loop: shown as given; reading says why
+        return p
     try:
         return full.relative_to(Path.cwd())
     except ValueError:
@@ -64,6 +70,7 @@ def known_sections() -> dict[str, dict[str, Field]]:
     out: dict[str, dict[str, Field]] = {
         "scenario": SCENARIO_SECTION,
         "executive": EXECUTIVE_SECTION,
+        "monitor": MONITOR_SECTION,
         "bus": BUS_SECTION,
         "plant": PLANT_SECTION,
         "mc": MC_SECTION,
@@ -116,12 +123,12 @@ def apply_set(raw: dict[str, Any], assignment: str) -> str:
         return key
     if len(parts) < 2:
         raise ConfigError(
-            f"--set {key}: give section.key, e.g. {parts[0]}.{next(iter(sections.get(parts[0], {'x': 0})))}"
+            f"--set {key}: give section.key, e.g. {parts[0]}.{next(iter(sections.get(parts[0]) or ['key']))}"
         )
     node: Any = raw
     for i, p in enumerate(parts[:-1]):
         if isinstance(node, list):
-            if not p.isdigit() or int(p) >= len(node):
+            if not (p.isascii() and p.isdigit()) or int(p) >= len(node):  # "²" is a digit int() refuses
                 raise ConfigError(f"--set {key}: {'.'.join(parts[: i + 1])} is not an index of the list")
             node = node[int(p)]
         else:
@@ -163,18 +170,20 @@ def load_scenario(
         raise ConfigError(f"{p}: scenario file not found") from None
     except IsADirectoryError:
         raise ConfigError(f"{p}: is a directory, not a scenario file") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{p}: not a text file ({exc.reason} at byte {exc.start})") from None
+    except (OSError, ValueError) as exc:  # no permission, a NUL in the name, ...
+        raise ConfigError(f"{p}: cannot read the scenario file: {getattr(exc, 'strerror', None) or exc}") from None
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: not valid TOML: {exc}") from None
     raw = copy.deepcopy(raw)
     overridden = [apply_set(raw, s) for s in sets]
-    if mode is not None:
-        raw.setdefault("scenario", {})["mode"] = mode
-    if duration_s is not None:
-        raw.setdefault("scenario", {})["duration_s"] = duration_s
-    if seed is not None:
-        raw.setdefault("scenario", {})["seed"] = seed
+    for name, value in (("mode", mode), ("duration_s", duration_s), ("seed", seed)):
+        section = raw.setdefault("scenario", {}) if value is not None else None
+        if isinstance(section, dict):  # otherwise resolve reports that [scenario] is not a table
+            section[name] = value
     try:
         resolved = resolve(raw, p)
     except ConfigError as exc:
@@ -188,7 +197,22 @@ def load_scenario(
     return Scenario(p, text, resolved)
 
 
+def _no_datetimes(node: Any, path: tuple[str, ...] = ()) -> None:
+    """TOML dates and times have no JSON form, and every process reads the resolved scenario as JSON:
+    refuse them here, where the key can be named, not in json.dumps after the checks (a traceback)."""
+    if isinstance(node, dict):
+        for k, v in node.items():
+            _no_datetimes(v, (*path, str(k)))
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            _no_datetimes(v, (*path, str(i)))
+    elif isinstance(node, datetime.date | datetime.time):
+        where = f"[{path[0]}] {'.'.join(path[1:])}" if len(path) > 1 else f"[{path[0]}]"
+        raise ConfigError(f"{where} = {node.isoformat()}: a date or time is not a scenario value")
+
+
 def resolve(raw: dict[str, Any], p: Path) -> dict[str, Any]:
+    _no_datetimes(raw)
     sections = known_sections()
     for name, value in raw.items():
         if name == "inject":
@@ -238,5 +262,8 @@ def resolve(raw: dict[str, Any], p: Path) -> dict[str, Any]:
     for i, inj in enumerate(resolved.get("inject", [])):
         if not isinstance(inj, dict):
             raise ConfigError(f"[[inject]] #{i} is not a table")
-        validate_section(inj, INJECT, f"[[inject]] #{i}")
+        try:
+            parse_fault(inj, f"[[inject]] #{i}")  # structure here; names against the catalogue when built
+        except FaultError as exc:
+            raise ConfigError(f"{p}: {exc}") from None
     return resolved

@@ -10,7 +10,7 @@ from bus.schema import ConfigError
 from flight_sw.executive.schedule import Schedule
 from flight_sw.executive.task import Task
 
-TASK_NAMES = ("lateral_law", "attitude_ref", "housekeeping", "guidance", "robot_joint")
+TASK_NAMES = ("lateral_law", "attitude_ref", "housekeeping", "guidance", "robot_joint", "mavlink")
 # The section a task reads, where it is not the task's name ([robot] is shared with the plant's robot model).
 SECTION_OF = {"robot_joint": "robot"}
 
@@ -20,9 +20,17 @@ def task_sections() -> dict[str, dict[str, Any]]:
     from flight_sw.apps.attitude_ref.task import SECTION as ATT
     from flight_sw.apps.guidance.task import SECTION as GUID
     from flight_sw.apps.lateral.task import SECTION as LAT
+    from flight_sw.apps.mavlink.task import SECTION as MAV
     from flight_sw.apps.robot.task import SECTION as ROBOT
 
-    return {"lateral_law": LAT, "attitude_ref": ATT, "housekeeping": {}, "guidance": GUID, "robot": ROBOT}
+    return {
+        "lateral_law": LAT,
+        "attitude_ref": ATT,
+        "housekeeping": {},
+        "guidance": GUID,
+        "robot": ROBOT,
+        "mavlink": MAV,
+    }
 
 
 def build_tasks(names: Iterable[str], resolved: dict[str, Any], base: Path, schedule: Schedule) -> dict[str, Task]:
@@ -52,6 +60,10 @@ def build_tasks(names: Iterable[str], resolved: dict[str, Any], base: Path, sche
                 from flight_sw.apps.housekeeping.task import HousekeepingTask
 
                 tasks[name] = HousekeepingTask.from_config(section, base, schedule.minor_period_ns)
+            elif name == "mavlink":
+                from flight_sw.apps.mavlink.task import MavlinkTask
+
+                tasks[name] = MavlinkTask.from_config(section, base, schedule, resolved)
             else:
                 raise ConfigError(f"no task named {name!r}")
         except ConfigError:

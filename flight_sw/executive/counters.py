@@ -36,6 +36,17 @@ class Counters:
     barrier_misses: int = 0  # lockstep: expected input frames missing when the tick's data was complete
     stale_inputs: int = 0  # activations that had at least one stale declared input
     injected_faults: int = 0
+    bus_errors: int = 0  # error frames seen on the bus (CRC and other protocol errors)
+    bus_off_events: int = 0  # this node's CAN controller went bus-off
+    input_rejects: int = 0  # frames the input monitors refused (the last good value is kept)
+    invalid_inputs: int = 0  # ... a signal at full scale: saturated, or the sensor's not-available pattern (NaN)
+    out_of_range_inputs: int = 0  # ... a signal outside its plausibility limits
+    step_rejects: int = 0  # ... a signal that jumped more than its step limit since the last good frame
+    frozen_inputs: int = 0  # ... a payload repeated unchanged (counter aside) for too many frames: a stuck sensor
+    sync_rejected: int = 0  # lockstep: SYNC frames whose tick was implausible (noisy SYNC)
+    master_stalls: int = 0  # lockstep: the time master (plant) went quiet for longer than the stall watchdog
+    sync_timeouts: int = 0  # realtime: no SYNC for longer than the SYNC timeout
+    master_lost: int = 0  # the time master (plant) left the bus before the end of the run
     slices: int = 0  # continuation slices run for resumable activities
     deadline_misses: int = 0  # releases of a resumable activity whose previous job was unfinished
 

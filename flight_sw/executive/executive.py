@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar
 
 from bus.catalogue import Catalogue, MessageSpec
@@ -41,6 +41,7 @@ from bus.telemetry import (
     REC_EVENT,
     REC_FRAME,
     REC_TIMING,
+    REC_UPLINK,
     TIMING,
     TIMING_LEN,
     TelemetryLink,
@@ -48,10 +49,10 @@ from bus.telemetry import (
 )
 from bus.wire import FLAG_BRS, FLAG_EXTENDED, FLAG_FD
 from flight_sw.executive.counters import Counters
-from flight_sw.executive.inputs import InputBinding, InputTable
+from flight_sw.executive.inputs import InputBinding, InputTable, MonitorConfig
 from flight_sw.executive.lateness import LatenessPolicy, Plan
 from flight_sw.executive.schedule import Activity, Schedule
-from flight_sw.executive.task import EVENT_ERROR, EVENT_INFO, EVENT_WARNING, Task, TaskContext
+from flight_sw.executive.task import EVENT_ERROR, EVENT_INFO, EVENT_WARNING, Task, TaskContext, Tunable
 
 OutFrame = tuple[int, int, int, bytes]  # (tq_ns, can_id, flags, data)
 # (activity, wall_ns, cpu_ns, work units) -> the onboard computer's execution time of the activation, ns
@@ -125,6 +126,11 @@ class ExecutiveConfig:
     safe_mode_exit_after: int = 0  # on-time frames that end safe mode; 0: latched
     telemetry_flush_ns: int = 100_000_000  # a crash loses at most this much simulation time of records
     counters_every_ns: int = 1_000_000_000
+    monitor: MonitorConfig = field(default_factory=MonitorConfig)
+    max_sync_gap: int = 500  # lockstep: a SYNC more ticks ahead than this is implausible until confirmed
+    stall_warn_s: float = 2.0  # lockstep: wall seconds without a packet from the plant before a stall is reported
+    stall_timeout_s: float = 60.0  # lockstep: ... before the run is given up
+    sync_timeout_ns: int = 50_000_000  # realtime: no SYNC for this long (simulation time) is a timeout
 
 
 @dataclass
@@ -176,7 +182,7 @@ class Executive:
         self.sim_clock = sim_clock  # realtime: simulation time now; lockstep: None (simulated CPU time)
         self.counters = Counters()
         self.task_names = list(schedule.tasks)
-        self.inputs = InputTable(catalogue, self.counters, self._input_event)
+        self.inputs = InputTable(catalogue, self.counters, self._input_event, config.monitor)
         self.period_ns = schedule.minor_period_ns
         self.next_frame = 0
         self.cpu_free_ns = 0
@@ -193,6 +199,11 @@ class Executive:
         self._next_flush_ns = config.telemetry_flush_ns
         self._next_counters_ns = 0
         self.logging_ns = 0  # time spent packing and sending records: the logging cost on the critical path
+        # Adapters outside the frames (the MAVLink ground link) attach here. Both stay None in a run
+        # without one, which then pays one attribute test per frame and per event.
+        self.post_frame: Callable[[int], None] | None = None  # hook(k): after frame k's outputs and records
+        self.event_tap: Callable[[int, str, str, int, str], None] | None = None  # (level, name, text, t_ns, task)
+        self.stop_reason: str | None = None  # request_stop: the time source ends the run at the next boundary
         inj_by_task: dict[str, dict[int, int]] = {}
         for inj in injections:
             if inj.kind != "overrun":
@@ -239,6 +250,39 @@ class Executive:
             self._rolling.append(0)
         return self._msg_ctr[message]
 
+    @property
+    def now_ns(self) -> int:
+        """Simulation time of the frame in hand (the last one started)."""
+        return self._now_ns
+
+    # -- run-time control ----------------------------------------------------------------------------
+    def control(self, msg: Mapping[str, Any]) -> None:
+        """A run-control message from the bus (the hub forwards run-time fault requests to every node)."""
+        if msg.get("op") != "inject":
+            return
+        from bus.faults import FaultError, parse_fault
+
+        try:
+            fault = parse_fault(msg.get("fault") or {}, "run-time fault", tasks=self.task_names)
+        except FaultError as exc:
+            if (msg.get("fault") or {}).get("kind") == "overrun":
+                self.event(EVENT_WARNING, "fault_refused", str(exc))
+            return
+        if fault.owner != "fsw":
+            return  # another node's fault
+        first = self.next_frame if fault.at_ns is None else fault.at_ns // self.period_ns
+        extra = round(float(fault.params["extra_us"]) * 1000)
+        frames = set(fault.params["frames"]) or set(range(first, first + frames_for(fault.duration_ns, self.period_ns)))
+        for s in self._slots_by_activity.values():
+            if s.activity.task == fault.params["task"]:
+                for f in frames:
+                    s.inject_ns[f] = s.inject_ns.get(f, 0) + extra
+        t = first * self.period_ns
+        self.event(EVENT_INFO, "fault_armed", f"run-time fault armed: {fault.describe()}", t_ns=t)
+        # What replay needs to do the same (the extra CPU moves this run's output times in lockstep).
+        exact = {"kind": "overrun", "task": fault.params["task"], "extra_us": extra / 1000, "frames": sorted(frames)}
+        self.telemetry.put(pack_json(REC_UPLINK, t, {"frame": first, "action": "fault_armed", "fault": exact}))
+
     # -- events -----------------------------------------------------------------------------------
     def event(self, level: int, name: str, text: str, *, t_ns: int | None = None, task: str = "") -> None:
         t0 = time.perf_counter_ns()
@@ -248,6 +292,9 @@ class Executive:
                 REC_EVENT, t, {"level": level, "name": name, "text": text, "task": task, "frame": self.next_frame}
             )
         )
+        tap = self.event_tap
+        if tap is not None:
+            tap(level, name, text, t, task)
         self.logging_ns += time.perf_counter_ns() - t0
 
     def _input_event(self, level: int, name: str, text: str, t_ns: int | None) -> None:
@@ -540,10 +587,60 @@ class Executive:
                     )
             else:
                 self._on_time_frames = 0
+        hook = self.post_frame
+        if hook is not None:
+            # After the frame's packet and records: whatever the hook does happens in the frame's slack.
+            hook(k)
+
+    # -- ground control (the MAVLink link; replay re-applies what it recorded) ------------------------
+    def request_stop(self, why: str) -> None:
+        """End the run at the next frame boundary (the time source returns ``why`` as its end reason)."""
+        if self.stop_reason is None:
+            self.stop_reason = why
+
+    def budget_ns(self, task: str) -> int:
+        return max(s.activity.budget_ns for s in self._slots_by_activity.values() if s.activity.task == task)
+
+    def set_budget(self, task: str, budget_ns: int) -> None:
+        """Change a task's budget (every activity of it); refused if a minor frame's budgets would exceed it."""
+        if budget_ns <= 0:
+            raise ValueError(f"{task}: a budget must be positive")
+        for k, frame in enumerate(self._cycle):
+            # the schedule's own load-time rule: a resumable activity counts in every frame
+            total = sum(budget_ns if s.activity.task == task else s.activity.budget_ns for s, _r in frame)
+            if total > self.period_ns:
+                raise ValueError(
+                    f"minor frame {k} would hold {total / 1000:g} µs of budgets, more than its "
+                    f"{self.period_ns / 1000:g} µs"
+                )
+        for s in self._slots_by_activity.values():
+            if s.activity.task == task:
+                s.activity = replace(s.activity, budget_ns=budget_ns)
+
+    def tunables(self) -> dict[str, Tunable]:
+        """The schedule's budgets as ground parameters: BUD_<TASK>, µs per activation."""
+        return {f"BUD_{task.upper()}"[:16]: self._budget_tunable(task) for task in self.task_names}
+
+    def _budget_tunable(self, task: str) -> Tunable:
+        def get() -> float:
+            return self.budget_ns(task) / 1000
+
+        def put(v: float) -> None:
+            self.set_budget(task, round(v * 1000))
+
+        return Tunable(
+            get, put, 1.0, self.period_ns / 1000, f"{task}: execution-time budget of one activation, µs", integer=True
+        )
 
     def finish(self, t_ns: int) -> None:
         self.telemetry.put(pack_json(REC_COUNTERS, t_ns, self.counters.as_dict()))
         self.telemetry.flush()
+
+
+def frames_for(duration_ns: int, period_ns: int) -> int:
+    """Minor frames a fault of ``duration_ns`` covers: at least one; a duration sent as float32 (0.05 s
+    arrives as 0.0500000007 s) must not gain a frame, hence the microsecond of slack."""
+    return max(1, -(-(duration_ns - 1000) // period_ns))
 
 
 def _burn_cpu(ns: int) -> None:

@@ -7,14 +7,19 @@ and reported as an event, never raised: a bad frame must not stop the flight sof
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 from bus.catalogue import Catalogue, MessageSpec
-from bus.wire import FLAG_EXTENDED, FRAME_HEADER, FRAME_HEADER_SIZE, PACKET_HEADER_SIZE, WireError
+from bus.wire import FLAG_ERROR, FLAG_EXTENDED, FRAME_HEADER, FRAME_HEADER_SIZE, PACKET_HEADER_SIZE, WireError
 from flight_sw.executive.counters import Counters
-from flight_sw.executive.task import EVENT_WARNING, Input
+from flight_sw.executive.task import EVENT_ERROR, EVENT_INFO, EVENT_WARNING, Input
+
+# SocketCAN error classes (linux/can/error.h) in an error frame's identifier
+CAN_ERR_BUSOFF = 0x40
+CAN_ERR_RESTARTED = 0x100
 
 NEVER = -(1 << 62)
 _EVENTS_IN_FULL = 5  # per (kind, id): the first few in full, then every 100th, so a babbling node cannot flood
@@ -60,8 +65,127 @@ def _make_gather(
     return ns["gather"]
 
 
+@dataclass(frozen=True)
+class MonitorConfig:
+    """The input monitors on the plant's sensor messages ([monitor] in a scenario; docs/faults.md).
+
+    A frame a monitor refuses is not taken in: the last good value stays, and when it grows older than
+    a task's freshness limit the task's stale-input fallback applies.
+    """
+
+    full_scale_invalid: bool = True  # a signal at its raw minimum or maximum: saturated, or not available (NaN)
+    range: Mapping[str, tuple[float, float]] = field(default_factory=dict)  # "MSG.signal" -> plausible [lo, hi]
+    max_step: Mapping[str, float] = field(default_factory=dict)  # "MSG.signal" -> largest change between frames
+    frozen_frames: Mapping[str, int] = field(default_factory=dict)  # "MSG" -> unchanged payloads = stuck
+    senders: tuple[str, ...] = ("PLANT",)  # whose messages are monitored
+
+
+R_INVALID, R_RANGE, R_STEP, R_FROZEN = 1, 2, 3, 4
+
+
+class MessageMonitor:
+    """The checks of one message: full scale, plausibility range, step, frozen payload."""
+
+    __slots__ = (
+        "frozen_n",
+        "full_scale",
+        "last_good",
+        "last_payload",
+        "limits",
+        "mask",
+        "names",
+        "repeats",
+        "steps",
+        "suspect",
+    )
+
+    def __init__(self, spec: MessageSpec, cfg: MonitorConfig) -> None:
+        sigs = spec.signals
+        self.names = tuple(s.name for s in sigs)
+        # Full scale: both ends of a signed field; only the top of an unsigned one, whose zero is a value
+        # (a sensed acceleration in a coast). The sensor's not-available pattern is among them.
+        self.full_scale = (
+            tuple(
+                (i, s.raw_min * s.scale + s.offset if s.signed else -math.inf, s.raw_max * s.scale + s.offset)
+                for i, s in enumerate(sigs)
+                if s.name != "counter" and not s.is_integer
+            )
+            if cfg.full_scale_invalid
+            else ()
+        )
+        self.limits = tuple(
+            (i, *cfg.range[f"{spec.name}.{s.name}"]) for i, s in enumerate(sigs) if f"{spec.name}.{s.name}" in cfg.range
+        )
+        self.steps = tuple(
+            (i, cfg.max_step[f"{spec.name}.{s.name}"])
+            for i, s in enumerate(sigs)
+            if f"{spec.name}.{s.name}" in cfg.max_step
+        )
+        self.frozen_n = int(cfg.frozen_frames.get(spec.name, 0))
+        mask = (1 << (8 * spec.length)) - 1
+        for s in sigs:
+            if s.name == "counter":
+                mask &= ~(((1 << s.length) - 1) << s.start)
+        self.mask = mask
+        self.last_good: tuple[float, ...] | None = None
+        self.suspect: tuple[float, ...] | None = None
+        self.last_payload = -1
+        self.repeats = 0
+
+    @property
+    def active(self) -> bool:
+        return bool(self.full_scale or self.limits or self.steps or self.frozen_n)
+
+    def check(self, vals: tuple[float, ...], data: bytes) -> tuple[int, str]:
+        """(0, '') for a good frame, else (reason, which signal and value)."""
+        for i, lo, hi in self.full_scale:
+            v = vals[i]
+            if v <= lo or v >= hi:
+                return R_INVALID, f"{self.names[i]} = {v:g} at full scale (saturated or not available)"
+        for i, lo, hi in self.limits:
+            v = vals[i]
+            if not lo <= v <= hi:
+                return R_RANGE, f"{self.names[i]} = {v:g} outside [{lo:g}, {hi:g}]"
+        if self.frozen_n:
+            payload = int.from_bytes(data, "little") & self.mask
+            if payload == self.last_payload:
+                self.repeats += 1
+                if self.repeats >= self.frozen_n:
+                    return R_FROZEN, f"payload unchanged for {self.repeats + 1} frames"
+            else:
+                self.repeats = 0
+                self.last_payload = payload
+        last = self.last_good
+        if self.steps and last is not None:
+            for i, m in self.steps:
+                if abs(vals[i] - last[i]) > m:
+                    # A real change repeats; a noise spike does not: take two consistent frames as the new level.
+                    sus = self.suspect
+                    self.suspect = vals
+                    if sus is not None and all(abs(vals[j] - sus[j]) <= mj for j, mj in self.steps):
+                        break
+                    return R_STEP, f"{self.names[i]} jumped {vals[i] - last[i]:+g} (limit {m:g})"
+        self.suspect = None
+        self.last_good = vals
+        return 0, ""
+
+
+_REJECT = {
+    R_INVALID: ("invalid_inputs", "input_invalid"),
+    R_RANGE: ("out_of_range_inputs", "input_out_of_range"),
+    R_STEP: ("step_rejects", "input_step"),
+    R_FROZEN: ("frozen_inputs", "input_frozen"),
+}
+
+
 class InputTable:
-    def __init__(self, catalogue: Catalogue, counters: Counters, on_event: EventSink) -> None:
+    def __init__(
+        self,
+        catalogue: Catalogue,
+        counters: Counters,
+        on_event: EventSink,
+        monitor: MonitorConfig | None = None,
+    ) -> None:
         self.catalogue = catalogue
         self.counters = counters
         self.on_event = on_event
@@ -81,6 +205,12 @@ class InputTable:
         self._complaints: dict[tuple[str, int], int] = {}
         self.last_seq = 0
         self.frames_since_mark = 0  # good frames taken in since the executive last ran a frame
+        cfg = monitor if monitor is not None else MonitorConfig()
+        mons = [
+            MessageMonitor(m, cfg) if m.name != "SYNC" and any(snd in cfg.senders for snd in m.senders) else None
+            for m in self.messages
+        ]
+        self._monitors: list[MessageMonitor | None] = [m if m is not None and m.active else None for m in mons]
 
     def bind(self, inputs: Sequence[Input], owner: str) -> InputBinding:
         picks = []
@@ -134,6 +264,7 @@ class InputTable:
         rx_count = self.rx_count
         cidx = self._counter_idx
         last_counter = self._last_counter
+        monitors = self._monitors
         got = 0
         for _ in range(count):
             if off + FRAME_HEADER_SIZE > n:
@@ -151,7 +282,12 @@ class InputTable:
             got += 1
             c.frames_received += 1
             self.last_seq = seq
-            mi = by_key.get(can_id | (1 << 31) if flags & FLAG_EXTENDED else can_id)
+            if flags & FLAG_ERROR:
+                self._error_frame(can_id, sender, t_ns)
+                continue
+            # an identifier wider than its format allows is no message (bit 31 marks extended keys)
+            ext = flags & FLAG_EXTENDED
+            mi = None if can_id > (0x1FFFFFFF if ext else 0x7FF) else by_key.get(can_id | (1 << 31) if ext else can_id)
             if mi is None:
                 c.malformed_frames += 1
                 c.unknown_id_frames += 1
@@ -194,6 +330,18 @@ class InputTable:
                             "lost_frames", can_id, f"{messages[mi].name}: rolling counter jumped {prev} -> {ctr}", t_ns
                         )
                 last_counter[mi] = ctr
+            mon = monitors[mi]
+            if mon is not None:
+                why, text = mon.check(vals, data)
+                if why:
+                    counter, kind = _REJECT[why]
+                    c.input_rejects += 1
+                    setattr(c, counter, getattr(c, counter) + 1)
+                    text = f"{messages[mi].name}: {text}; frame refused, last good value kept"
+                    self._complain(kind, can_id, text, t_ns)
+                    if on_frame is not None:
+                        on_frame(mi, t_ns)  # it came (the lockstep barrier's business), it just is not believed
+                    continue
             values[mi] = vals
             rx_ns[mi] = t_ns
             rx_count[mi] += 1
@@ -204,6 +352,19 @@ class InputTable:
             self._complain("malformed_packet", 3, f"{n - off} trailing bytes after {count} frames")
         self.frames_since_mark += got
         return got
+
+
+    def _error_frame(self, can_id: int, sender: int, t_ns: int) -> None:
+        """An error frame: a protocol error on the wire, or this node's own controller reporting bus-off."""
+        c = self.counters
+        if can_id & CAN_ERR_BUSOFF:
+            c.bus_off_events += 1
+            self.on_event(EVENT_ERROR, "bus_off", "CAN controller bus-off: this node's frames are not on the bus", t_ns)
+        elif can_id & CAN_ERR_RESTARTED:
+            self.on_event(EVENT_INFO, "bus_restarted", "CAN controller restarted after bus-off", t_ns)
+        else:
+            c.bus_errors += 1
+            self._complain("bus_error", can_id, f"error frame on the bus (class {can_id:#x}, from node {sender})", t_ns)
 
 
 __all__ = ["NEVER", "InputBinding", "InputTable", "WireError"]

@@ -137,6 +137,10 @@ def load_schedule(path: Path | str, known_tasks: Iterable[str]) -> Schedule:
         text = p.read_text()
     except FileNotFoundError:
         raise ConfigError(f"{p}: schedule table not found") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{p}: not a text file ({exc.reason} at byte {exc.start})") from None
+    except (OSError, ValueError) as exc:  # a directory, no permission, a NUL in the name, ...
+        raise ConfigError(f"{p}: cannot read the schedule table: {getattr(exc, 'strerror', None) or exc}") from None
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

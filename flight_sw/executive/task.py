@@ -12,7 +12,7 @@ the frames it was given.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -33,6 +33,24 @@ class Input:
 @dataclass(frozen=True)
 class Output:
     message: str  # the task supplies every signal of the message except 'counter', in DBC order
+
+
+@dataclass(frozen=True)
+class Tunable:
+    """A value the ground may change while the software runs (the MAVLink parameter protocol).
+
+    ``set`` is only ever called between two minor frames (never during an activation), with a value
+    already checked against ``minimum``..``maximum`` (and whole, when ``integer``); it may still refuse
+    by raising ValueError, whose text says why (e.g. the budgets of a frame would exceed the frame).
+    Names are MAVLink param_ids: at most 16 characters, upper case by convention (LAT_LIM_ROLL).
+    """
+
+    get: Callable[[], float]
+    set: Callable[[float], None]
+    minimum: float
+    maximum: float
+    description: str
+    integer: bool = False
 
 
 @dataclass
@@ -73,4 +91,8 @@ class Task(ABC):
 
     def describe(self) -> dict[str, object]:
         """What the run metadata records about this task's configuration."""
+        return {}
+
+    def tunables(self) -> Mapping[str, Tunable]:
+        """Parameters the ground may change at a frame boundary (name -> Tunable); none by default."""
         return {}

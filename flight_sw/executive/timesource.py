@@ -31,7 +31,7 @@ from bus.node import BusNode
 from bus.wire import PKT_CONTROL, PKT_FRAMES, PKT_NODE, unpack_json
 from flight_sw.executive.executive import Executive
 from flight_sw.executive.lateness import plan
-from flight_sw.executive.task import EVENT_WARNING
+from flight_sw.executive.task import EVENT_ERROR, EVENT_INFO, EVENT_WARNING
 
 
 @dataclass(frozen=True)
@@ -116,16 +116,25 @@ class LockstepBarrier:
         self._last = False
         self._got: set[int] = set()
         self._skip_until = -1
+        self._sync_candidate = -2  # an implausible SYNC tick, believed if the next SYNC follows it
+        self._last_tick = -1  # the last SYNC believed, and its rolling counter
+        self._last_ctr = 0
+        self._sync_ctr_idx = inputs.messages[self._sync_idx].counter_index
         self.ended_early = False
 
     @property
     def done(self) -> bool:
-        return self.ex.next_frame >= self.n_frames
+        # stop_reason: a ground command (MAVLink abort) ended the run at this frame boundary
+        return self.ex.next_frame >= self.n_frames or self.ex.stop_reason is not None
 
     def _on_frame(self, mi: int, t_ns: int) -> None:
         if mi == self._sync_idx:
             v = self.ex.inputs.values[mi]
-            self._tick = int(v[0])
+            tick = int(v[0])
+            ci = self._sync_ctr_idx
+            if not self._plausible(tick, int(v[ci]) if ci is not None else 0, t_ns):
+                return
+            self._tick = tick
             self._last = bool(v[2])
             self._t = self._ready = t_ns
             self._got.clear()
@@ -133,6 +142,38 @@ class LockstepBarrier:
             self._got.add(mi)
             if t_ns > self._ready:
                 self._ready = t_ns
+
+    def _plausible(self, tick: int, ctr: int, t_ns: int) -> bool:
+        """A noisy SYNC must not make the executive give up frames for nothing, nor run one twice.
+
+        A SYNC is believed when its tick advanced as far as its rolling counter did (lost SYNCs move
+        both alike; a garbled tick does not), within max_sync_gap; or when the next SYNC follows it.
+        """
+        ex = self.ex
+        k = ex.next_frame
+        gap = ex.config.max_sync_gap
+        if tick >= k:
+            if tick == self._sync_candidate + 1:
+                ok = True
+            elif self._last_tick < 0:
+                ok = tick - k <= gap
+            else:
+                d = tick - self._last_tick
+                ok = 1 <= d <= gap and (d & 0xF) == ((ctr - self._last_ctr) & 0xF)
+            if ok:
+                self._sync_candidate = -2
+                self._last_tick = tick
+                self._last_ctr = ctr
+                return True
+        self._sync_candidate = tick
+        ex.counters.sync_rejected += 1
+        ex.inputs._complain(
+            "sync_implausible",
+            0,
+            f"SYNC says tick {tick} while frame {k} is next; not believed (a second SYNC in sequence would be)",
+            t_ns,
+        )
+        return False
 
     def feed(self, pkt: bytes | bytearray | memoryview) -> None:
         """One FRAMES packet from the bus: ingest it and run the minor frame it completes, if any."""
@@ -196,8 +237,36 @@ class LockstepSource(TimeSource):
     def run(self, ex: Executive) -> EndReason:
         barrier = LockstepBarrier(ex, self.n_frames, self.expected)
         recv = self.node.recv_packet
+        # The stall watchdog is the host's business, not the simulation's: a plant that stops for a while
+        # changes nothing in simulated time, but an operator wants to hear of it, and a dead one must end the run.
+        warn_s = ex.config.stall_warn_s
+        self.node.settimeout(warn_s if warn_s > 0 else None)
+        silent_s = 0.0
         while not barrier.done:
-            pkt = recv()
+            try:
+                pkt = recv()
+            except TimeoutError:
+                silent_s += warn_s
+                if silent_s <= warn_s:
+                    ex.counters.master_stalls += 1
+                    ex.event(
+                        EVENT_WARNING,
+                        "plant_stalled",
+                        f"the {self.master} has sent nothing for {warn_s:g} s (wall clock) at frame {ex.next_frame}",
+                        t_ns=ex.next_frame * ex.period_ns,
+                    )
+                    ex.telemetry.flush()
+                if silent_s >= ex.config.stall_timeout_s > 0:
+                    return EndReason(False, f"the {self.master} has been silent for {silent_s:g} s (stall timeout)")
+                continue
+            if silent_s:
+                ex.event(
+                    EVENT_INFO,
+                    "plant_resumed",
+                    f"the {self.master} is back after about {silent_s:g} s (wall clock) of silence",
+                    t_ns=ex.next_frame * ex.period_ns,
+                )
+                silent_s = 0.0
             if not pkt:
                 return EndReason(False, "the bus hub closed the connection")
             ptype = pkt[0]
@@ -206,7 +275,13 @@ class LockstepSource(TimeSource):
             elif ptype == PKT_NODE:
                 why = _node_left(pkt, self.master)
                 if why:
+                    ex.counters.master_lost += 1
+                    ex.event(EVENT_ERROR, "plant_lost", f"{why}: no time master, the run cannot go on", t_ns=ex.now_ns)
                     return EndReason(False, why)
+            elif ptype == PKT_CONTROL:
+                ex.control(unpack_json(pkt))
+        if ex.stop_reason is not None:
+            return EndReason(True, ex.stop_reason)
         if barrier.ended_early:
             return EndReason(True, f"{barrier.n_frames} minor frames run (the plant ended the run)")
         return EndReason(True, f"{self.n_frames} minor frames run")
@@ -237,7 +312,12 @@ class RealtimeSource(TimeSource):
         mono = time.monotonic_ns
         sync_values = inputs.values
         sync_idx = inputs.index["SYNC"]
+        rx = inputs.rx_ns
+        sync_timeout = ex.config.sync_timeout_ns
+        timed_out = False
         while ex.next_frame < n:
+            if ex.stop_reason is not None:
+                return EndReason(True, ex.stop_reason)  # a ground command ended the run at this boundary
             k = ex.next_frame
             rtclock.sleep_until(epoch + k * period, self.spin_ns)
             now = mono()
@@ -261,12 +341,24 @@ class RealtimeSource(TimeSource):
                 elif pkt[0] == PKT_NODE:
                     why = _node_left(pkt, self.master)
                     if why and not sync_values[sync_idx][2]:
+                        ex.counters.master_lost += 1
+                        ex.event(EVENT_ERROR, "plant_lost", f"{why} before its last tick", t_ns=mono() - epoch)
                         return EndReason(False, why)
                     if why:
                         break  # its last SYNC is already in: run that frame, then stop below
                 elif pkt[0] == PKT_CONTROL:
-                    continue
+                    ex.control(unpack_json(pkt))
             t = now - epoch
+            if sync_timeout and k:
+                # No SYNC: the plant has stopped (or the bus has). The tasks' freshness limits degrade them;
+                # this says why, once per outage.
+                quiet = t - rx[sync_idx] > sync_timeout
+                if quiet and not timed_out:
+                    ex.counters.sync_timeouts += 1
+                    ex.event(EVENT_WARNING, "sync_timeout", f"no SYNC for {sync_timeout / 1e6:g} ms", t_ns=t)
+                elif timed_out and not quiet:
+                    ex.event(EVENT_INFO, "sync_resumed", "SYNC is back", t_ns=t)
+                timed_out = quiet
             ex.apply_plan(plan(policy, k, min(due, n - 1)), t, t)
             if sync_values[sync_idx][2] and ex.next_frame < n:
                 n = ex.next_frame  # the plant's last tick has come: it has stopped, so do we

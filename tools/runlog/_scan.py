@@ -253,6 +253,11 @@ class Scanner:
         return defs
 
 
+# Our writer closes a chunk at 1 MiB of records; foreign writers use a few MiB. Far above both, far below
+# what a corrupt size field can claim.
+_MAX_CHUNK_RECORDS = 1 << 30
+
+
 def _chunk_records(body: bytes, dctx: zstandard.ZstdDecompressor) -> tuple[bytes, int, int]:
     """Decompress and verify a Chunk record's content; returns (records, start, end)."""
     end = len(body)
@@ -270,7 +275,13 @@ def _chunk_records(body: bytes, dctx: zstandard.ZstdDecompressor) -> tuple[bytes
         if usize == 0:
             records = b""
         else:
+            # The sizes are the file's word: a flipped bit must not become a terabyte allocation. zstd
+            # allocates a frame's own content size when it has one, else max_output_size.
+            if usize > _MAX_CHUNK_RECORDS:
+                raise CorruptRecord(f"chunk claims {usize} uncompressed bytes (more than {_MAX_CHUNK_RECORDS})")
             try:
+                if zstandard.frame_content_size(payload) not in (-1, usize):
+                    raise CorruptRecord("zstd frame content size disagrees with the chunk's uncompressed size")
                 records = dctx.decompress(payload, max_output_size=usize)
             except zstandard.ZstdError as exc:
                 raise CorruptRecord(f"zstd: {exc}") from None

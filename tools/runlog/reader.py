@@ -23,9 +23,12 @@ from dataclasses import dataclass, field
 from operator import itemgetter
 from typing import BinaryIO
 
+import zstandard
+from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from ._format import (
+    CHUNK_FIXED,
     FOOTER_CONTENT_SIZE,
     FOOTER_RECORD,
     FOOTER_RECORD_SIZE,
@@ -36,8 +39,10 @@ from ._format import (
     OP_ATTACHMENT,
     OP_ATTACHMENT_INDEX,
     OP_CHANNEL,
+    OP_CHUNK,
     OP_CHUNK_INDEX,
     OP_FOOTER,
+    OP_MESSAGE,
     OP_MESSAGE_INDEX,
     OP_METADATA,
     OP_METADATA_INDEX,
@@ -45,6 +50,8 @@ from ._format import (
     OP_STATISTICS,
     RECORD_HEAD,
     RECORD_HEAD_SIZE,
+    U32,
+    U64,
     AttachmentIndexRec,
     AttachmentRec,
     ChannelRec,
@@ -77,9 +84,34 @@ __all__ = [
 
 PathLike = str | os.PathLike[str]
 
+# What the stock reader raises on data that does not read back (CRCValidationError is a ValueError; the
+# decompressors raise their own types or RuntimeError; a dangling channel or schema id is a KeyError).
+_STOCK_READER_ERRORS = (
+    McapError,
+    ValueError,
+    KeyError,
+    IndexError,
+    EOFError,
+    struct.error,
+    zstandard.ZstdError,
+    RuntimeError,
+)
+
 
 class CorruptLogError(ValueError):
     """A finished file whose index points at records that are not there or do not parse."""
+
+
+def log_error_text(path: PathLike, exc: BaseException) -> str:
+    """The one-line message for a run log that could not be read (replay and review say the same)."""
+    if isinstance(exc, FileNotFoundError):
+        return f"{path}: no such file"
+    if isinstance(exc, NotMcapError):
+        return f"{path}: not an MCAP log ({exc})"
+    if isinstance(exc, CorruptLogError):
+        return f"{path}: damaged log: {exc}"
+    # Intact as MCAP, but its records or attachments are not what a fswemu run writes (foreign, edited)
+    return f"{path}: not a fswemu run log as recorded ({type(exc).__name__}: {exc})"
 
 
 @dataclass(frozen=True)
@@ -171,14 +203,38 @@ def _probe_summary(f: BinaryIO, size: int) -> _Summary | None:
             pos = end
     except CorruptRecord:
         return None
-    # The stock reader trusts these blindly; make sure they point inside the data section.
+    # The stock reader trusts these blindly; make sure they point inside the data section, at a Chunk
+    # record framed as the index says (it reads the chunk's own length fields, and allocates what they claim).
     data_end = region_start
     for ci in out.chunk_indexes:
         if ci.chunk_start_offset + ci.chunk_length > data_end or any(
             cid not in out.channels for cid in ci.message_index_offsets
         ):
             return None
+        if not _chunk_head_agrees(f, ci):
+            return None
     return out
+
+
+def _chunk_head_agrees(f: BinaryIO, ci: ChunkIndexRec) -> bool:
+    """The Chunk record at ``ci``: opcode, length, sizes and compression as its index says."""
+    f.seek(ci.chunk_start_offset)
+    fixed = RECORD_HEAD_SIZE + CHUNK_FIXED.size + 4
+    head = f.read(fixed + len(ci.compression.encode()) + 8)
+    if len(head) != fixed + len(ci.compression.encode()) + 8:
+        return False
+    op, length = RECORD_HEAD.unpack_from(head, 0)
+    _start, _stop, usize, _crc = CHUNK_FIXED.unpack_from(head, RECORD_HEAD_SIZE)
+    clen = U32.unpack_from(head, fixed - 4)[0]
+    csize = U64.unpack_from(head, fixed + clen)[0] if clen == len(ci.compression.encode()) else -1
+    return (
+        op == OP_CHUNK
+        and length == ci.chunk_length - RECORD_HEAD_SIZE
+        and head[fixed : fixed + clen] == ci.compression.encode()
+        and usize == ci.uncompressed_size
+        and csize == ci.compressed_size
+        and len(head) + csize <= ci.chunk_length
+    )
 
 
 def _read_indexed(f: BinaryIO, offset: int, length: int, opcode: int) -> tuple[bytes, int]:
@@ -233,10 +289,15 @@ def iter_messages(
         if summary is not None:
             f.seek(0)
             reader = make_reader(f, validate_crcs=True)
-            for _schema, channel, message in reader.iter_messages(
-                topics=None if wanted_topics is None else sorted(wanted_topics), log_time_order=log_time_order
-            ):
-                yield channel.topic, message.log_time, message.data
+            try:
+                for _schema, channel, message in reader.iter_messages(
+                    topics=None if wanted_topics is None else sorted(wanted_topics), log_time_order=log_time_order
+                ):
+                    yield channel.topic, message.log_time, message.data
+            except _STOCK_READER_ERRORS as exc:
+                # A finished file whose summary checks out but whose data does not (a flipped bit in a chunk):
+                # what the stock reader raises for that is an implementation detail; ours is CorruptLogError.
+                raise CorruptLogError(f"{path}: {type(exc).__name__} reading an indexed chunk: {exc}") from None
             return
         if log_time_order:
             yield from _iter_unfinished_ordered(f, size, path, wanted_topics)
@@ -256,8 +317,6 @@ def iter_topic_data(path: PathLike, topics: Iterable[str]) -> Iterator[tuple[str
     holds ~4 million messages, 18 % of them timing records); the stock reader parses every record. An
     unfinished file goes through the sequential scanner, as in ``iter_messages``.
     """
-    import zstandard
-
     wanted_topics = set(topics)
     f, size = _open(path)
     with f:
@@ -274,22 +333,32 @@ def iter_topic_data(path: PathLike, topics: Iterable[str]) -> Iterator[tuple[str
                 continue
             f.seek(ci.chunk_start_offset)
             raw = f.read(ci.chunk_length)
-            records, _start, _stop = _chunk_records(raw[RECORD_HEAD_SIZE:], dctx)
+            try:
+                records, _start, _stop = _chunk_records(raw[RECORD_HEAD_SIZE:], dctx)
+            except CorruptRecord as exc:
+                raise CorruptLogError(f"{path}: chunk at {ci.chunk_start_offset}: {exc}") from None
             entries: list[tuple[int, int, int]] = []  # (offset, log_time, channel)
             for cid in ids:
                 f.seek(ci.message_index_offsets[cid])
                 head = f.read(_INDEX_HEAD.size)
-                op, _ln, icid, rlen = _INDEX_HEAD.unpack(head)
+                op, _ln, icid, rlen = _INDEX_HEAD.unpack(head) if len(head) == _INDEX_HEAD.size else (0, 0, -1, 0)
                 if op != OP_MESSAGE_INDEX or icid != cid:
                     raise CorruptLogError(f"{path}: chunk at {ci.chunk_start_offset}: bad message index for {cid}")
                 body = f.read(rlen)
+                if len(body) != rlen or rlen % _INDEX_ENTRY.size:
+                    raise CorruptLogError(f"{path}: chunk at {ci.chunk_start_offset}: torn message index for {cid}")
                 entries.extend((off, lt, cid) for lt, off in _INDEX_ENTRY.iter_unpack(body))
             entries.sort()
             n = len(records)
             for off, lt, cid in entries:
                 if off + MESSAGE_HEAD_SIZE > n:
                     raise CorruptLogError(f"{path}: message index points past its chunk ({off} of {n})")
-                _op, ln, _cid, _seq, _lt, _pt = unpack_msg(records, off)
+                op, ln, mcid, _seq, mlt, _pt = unpack_msg(records, off)
+                # Message indexes carry no CRC: an entry is believed only if it lands on that very message.
+                if op != OP_MESSAGE or mcid != cid or mlt != lt or off + RECORD_HEAD_SIZE + ln > n:
+                    raise CorruptLogError(
+                        f"{path}: chunk at {ci.chunk_start_offset}: index entry {off} is not a message of channel {cid}"
+                    )
                 yield want[cid], lt, records[off + MESSAGE_HEAD_SIZE : off + RECORD_HEAD_SIZE + ln]
 
 

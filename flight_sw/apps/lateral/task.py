@@ -11,12 +11,13 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from bus.schema import Field, validate_section
+from bus.schema import ConfigError, Field, validate_section
 from flight_sw.apps.lateral.gains import GainSet, load_gains
 from flight_sw.apps.lateral.law import control, saturate
-from flight_sw.executive.task import EVENT_INFO, EVENT_WARNING, Input, Output, Task, TaskContext
+from flight_sw.executive.task import EVENT_INFO, EVENT_WARNING, Input, Output, Task, TaskContext, Tunable
 
 DESIGNS = (0.0, 0.05, 1e5)
+LIMIT_MAX = 3.2767  # ACCEL_CMD's range (bus/catalogue.dbc): a larger limit could not be sent
 
 SECTION = {
     "design": Field(
@@ -47,8 +48,22 @@ class LateralLawTask(Task):
     name = "lateral_law"
     outputs = (Output("ACCEL_CMD"),)
 
-    def __init__(self, gains: GainSet, limits: Sequence[float], max_age_ms: float, feedthrough: str) -> None:
+    def __init__(
+        self,
+        gains: GainSet,
+        limits: Sequence[float],
+        max_age_ms: float,
+        feedthrough: str,
+        gain_sets: Sequence[GainSet] = (),
+    ) -> None:
         self.gains = gains
+        # What the ground may switch to (LAT_GAINSET): the gains files of gains_dir, by name, and the one flown.
+        self.gain_sets = list(gain_sets) or [gains]
+        same = [i for i, g in enumerate(self.gain_sets) if g.path.resolve() == gains.path.resolve()]
+        if same:
+            self.gain_sets[same[0]] = gains  # the flown one, as it was named (its path is in the run metadata)
+        else:
+            self.gain_sets.append(gains)
         self.limits = (float(limits[0]), float(limits[1]))
         self.feedthrough = feedthrough
         self.inputs = tuple(
@@ -64,13 +79,14 @@ class LateralLawTask(Task):
         )
         self.engaged = True
         self.u_prev = (0.0, 0.0)
-        self.K = gains.G
-        if feedthrough == "solve":
-            if gains.N is None:
-                raise ValueError(
-                    f"{gains.path}: feedthrough = 'solve' needs the feed-through matrix N in the gains file"
-                )
-            self.K = _loop_gain(gains.G, gains.N)
+        self.K = self._loop_gain_of(gains)
+
+    def _loop_gain_of(self, gains: GainSet) -> tuple[tuple[float, ...], ...]:
+        if self.feedthrough != "solve":
+            return gains.G
+        if gains.N is None:
+            raise ValueError(f"{gains.path}: feedthrough = 'solve' needs the feed-through matrix N in the gains file")
+        return _loop_gain(gains.G, gains.N)
 
     @classmethod
     def from_config(cls, section: dict[str, Any], base: Path) -> LateralLawTask:
@@ -79,10 +95,52 @@ class LateralLawTask(Task):
         if len(lim) != 2 or any(isinstance(v, bool) or not isinstance(v, int | float) or v <= 0 for v in lim):
             raise ValueError(f"[lateral_law] limits = {lim!r} must be two positive numbers")
         path = base / cfg["gains"] if cfg["gains"] else base / cfg["gains_dir"] / design_file(cfg["design"])
-        return cls(load_gains(path), lim, cfg["max_age_ms"], cfg["feedthrough"])
+        return cls(
+            load_gains(path),
+            lim,
+            cfg["max_age_ms"],
+            cfg["feedthrough"],
+            _gain_choices(base / cfg["gains_dir"], cfg["feedthrough"]),
+        )
 
     def describe(self) -> dict[str, object]:
-        return {**self.gains.describe(), "limits": list(self.limits), "feedthrough": self.feedthrough}
+        return {
+            **self.gains.describe(),
+            "limits": list(self.limits),
+            "feedthrough": self.feedthrough,
+            "gain_sets": [str(g.path) for g in self.gain_sets],
+        }
+
+    def tunables(self) -> dict[str, Tunable]:
+        return {
+            "LAT_GAINSET": Tunable(
+                self._gain_index,
+                self._set_gain_index,
+                0,
+                len(self.gain_sets) - 1,
+                "lateral_law: gain set flown, index in gain_sets (the gains files of gains_dir by name)",
+                integer=True,
+            ),
+            "LAT_LIM_ROLL": Tunable(
+                lambda: self.limits[0], lambda v: self._set_limit(0, v), 0.01, LIMIT_MAX, "|a_roll| limit, rad/s^2"
+            ),
+            "LAT_LIM_YAW": Tunable(
+                lambda: self.limits[1], lambda v: self._set_limit(1, v), 0.01, LIMIT_MAX, "|a_yaw| limit, rad/s^2"
+            ),
+        }
+
+    def _gain_index(self) -> float:
+        return float(next(i for i, g in enumerate(self.gain_sets) if g.path == self.gains.path))
+
+    def _set_gain_index(self, v: float) -> None:
+        g = self.gain_sets[int(v)]
+        self.K = self._loop_gain_of(g)  # raises before anything changes if the set cannot fly
+        self.gains = g
+
+    def _set_limit(self, axis: int, v: float) -> None:
+        lim = list(self.limits)
+        lim[axis] = float(v)
+        self.limits = (lim[0], lim[1])
 
     def step(self, ctx: TaskContext) -> Sequence[Sequence[float] | None]:
         v = ctx.values
@@ -118,3 +176,17 @@ def _loop_gain(G: tuple[tuple[float, ...], ...], N: tuple[tuple[float, ...], ...
         raise ValueError("I - G N is singular: the algebraic loop has no solution")
     inv = ((d / det, -b / det), (-c / det, a / det))
     return tuple(tuple(inv[i][0] * G[0][j] + inv[i][1] * G[1][j] for j in range(4)) for i in range(2))
+
+
+def _gain_choices(gains_dir: Path, feedthrough: str) -> list[GainSet]:
+    """Every gains file in ``gains_dir`` that this law can fly, sorted by name (files that cannot are left out)."""
+    out = []
+    for p in sorted(gains_dir.glob("*.json")):
+        try:
+            g = load_gains(p)
+        except ConfigError:
+            continue
+        if feedthrough == "solve" and g.N is None:
+            continue
+        out.append(g)
+    return out

@@ -32,7 +32,7 @@ from bus.schema import Field, validate_section
 from flight_sw.apps.robot.kinematics import joint_command, rigid_bias, rigid_mass_matrix
 from flight_sw.apps.robot.path import PeriodicPath
 from flight_sw.apps.robot.shaping import KINDS, Shaper, ShapingFilter, design
-from flight_sw.executive.task import EVENT_INFO, EVENT_WARNING, Input, Output, Task, TaskContext
+from flight_sw.executive.task import EVENT_INFO, EVENT_WARNING, Input, Output, Task, TaskContext, Tunable
 
 LAWS = ("pd", "fblin")
 
@@ -131,6 +131,7 @@ class RobotJointTask(Task):
 
     def __init__(self, cfg: dict[str, Any], period_s: float, minor_ns: int = 0) -> None:
         self.cfg = cfg
+        self.period_s = period_s
         self.minor_ns = minor_ns or round(period_s * 1e9)  # the tick the drives latch on
         self.law = cfg["law"]
         self.L = cfg["link_length_m"]
@@ -172,6 +173,31 @@ class RobotJointTask(Task):
             "path_period_s": self.path.period_s,
             "torque_limit_nm": list(self.limits),
         }
+
+    def tunables(self) -> dict[str, Tunable]:
+        return {
+            "ROB_SHAPER": Tunable(
+                lambda: float(KINDS.index(self.cfg["shaper"])),
+                self._set_shaper,
+                0,
+                len(KINDS) - 1,
+                "robot_joint: command shaper, " + ", ".join(f"{i} {k}" for i, k in enumerate(KINDS)),
+                integer=True,
+            )
+        }
+
+    def _set_shaper(self, v: float) -> None:
+        kind = KINDS[int(v)]
+        shaper = shaper_for(kind, self.modes, self.cfg["mode_error"], self.cfg["ei_v_tol"])
+        old = self.filter
+        self.filter = ShapingFilter(shaper, self.period_s) if kind != "none" else None
+        if self.filter is not None and old is not None:
+            # The filter's memory is the unshaped command: the new shaper takes it over, so the shaped command
+            # changes by what the impulses change, not by a restart (from 'none' it starts held, continuous).
+            self.filter.history = old.history[-self.filter.depth :]
+        self.shaper = shaper
+        self.cfg = {**self.cfg, "shaper": kind}
+        self.drive_msg = (*self.drive_msg[:3], _SHAPER_CODE[kind])
 
     def step(self, ctx: TaskContext) -> Sequence[Sequence[float] | None]:
         self.activations += 1

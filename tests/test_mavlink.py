@@ -1,0 +1,537 @@
+"""The MAVLink ground link: a real MAVLink client (pymavlink mavutil) against ``fswemu run``, and its parts alone.
+
+Every run here streams to a ground station socket of its own (an ephemeral UDP port), so that runs in
+parallel, and a QGroundControl left open on 14550, never see each other's packets.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from conftest import LATERAL, REPO, fswemu, load_json, stop
+
+from bus.faults import FAULT_KINDS, MAV_CMD_INJECT_FAULT
+from flight_sw.executive.task import TaskContext
+from flight_sw.mavlink.commands import (
+    MAV_CMD_DO_FLIGHTTERMINATION,
+    MAV_CMD_DO_PAUSE_CONTINUE,
+    MAV_RESULT_ACCEPTED,
+    MAV_RESULT_DENIED,
+    MAV_RESULT_UNSUPPORTED,
+    Abort,
+    Hold,
+    Inject,
+    Note,
+    Reply,
+    Resume,
+    SetParam,
+    StreamParams,
+    TimesyncReply,
+    example_handler,
+)
+from flight_sw.mavlink.link import text_chunks
+from flight_sw.mavlink.params import ParamError, ParamTable
+from tools.runlog.reader import iter_messages, read_summary
+
+pymavlink = pytest.importorskip("pymavlink")
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as mav  # noqa: E402
+
+ALL = REPO / "scenarios" / "all.toml"
+ROBOT = REPO / "scenarios" / "robot.toml"
+OVERRUN = FAULT_KINDS.index("overrun")
+
+
+# -- helpers ------------------------------------------------------------------------------------------------
+class Ground:
+    """A ground station on an ephemeral port: pymavlink's mavutil, as MAVProxy or a script would use it."""
+
+    def __init__(self) -> None:
+        self.m = mavutil.mavlink_connection(
+            "udpin:127.0.0.1:0", source_system=255, source_component=190, dialect="common"
+        )
+        self.port = int(self.m.port.getsockname()[1])
+
+    @property
+    def url(self) -> str:
+        return f'mavlink.url="udpout:127.0.0.1:{self.port}"'
+
+    def wait(self, kind: str, timeout: float = 10.0, **match: Any) -> Any:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            m = self.m.recv_match(type=kind, blocking=True, timeout=0.5)
+            if m is not None and all(getattr(m, k) == v for k, v in match.items()):
+                return m
+        pytest.fail(f"no {kind} {match or ''} from the flight software within {timeout} s")
+
+    def command(self, cmd: int, *params: float) -> Any:
+        p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
+        self.m.mav.command_long_send(1, 1, cmd, 0, *p)
+        return self.wait("COMMAND_ACK", command=cmd)
+
+    def all_params(self, timeout: float = 10.0) -> dict[str, Any]:
+        self.m.mav.param_request_list_send(1, 1)
+        got: dict[str, Any] = {}
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            m = self.m.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.5)
+            if m is None:
+                continue
+            got[m.param_id] = m
+            if len(got) == m.param_count:
+                return got
+        pytest.fail(f"only {len(got)} parameters arrived: {sorted(got)}")
+
+    def close(self) -> None:
+        self.m.close()
+
+
+@pytest.fixture
+def ground() -> Iterator[Ground]:
+    g = Ground()
+    try:
+        yield g
+    finally:
+        g.close()
+
+
+def _start(out: Path, *args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "tools.cli", "run", *args, "--out", str(out), "-q"],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+
+
+def _finish(proc: subprocess.Popen[str], timeout: float = 60.0) -> str:
+    try:
+        _out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+        pytest.fail(f"fswemu run did not end by itself within {timeout} s")
+    return err
+
+
+def _topic(mcap: Path, topic: str) -> list[dict[str, Any]]:
+    return [json.loads(d) for _t, _l, d in iter_messages(mcap, [topic])]
+
+
+def _tlog(path: Path) -> list[Any]:
+    log = mavutil.mavlink_connection(str(path), dialect="common")
+    out = []
+    while True:
+        m = log.recv_match()
+        if m is None:
+            break
+        out.append(m)
+    log.close()
+    return out
+
+
+# -- the ground station, end to end -------------------------------------------------------------------------
+def test_ground_station_session_in_lockstep(tmp_path: Path, ground: Ground) -> None:
+    """HEARTBEAT at 1 Hz of simulation time, every parameter read, one set, one refused, under a hold."""
+    out = tmp_path / "gs"
+    # 120 s: about 3 s of wall time at lockstep speed, ample for the hold to land well before the end
+    proc = _start(out, str(LATERAL), "--duration", "120", "--set", ground.url)
+    try:
+        hb = ground.wait("HEARTBEAT", timeout=30)
+        assert hb.type == mav.MAV_TYPE_FIXED_WING and hb.system_status == mav.MAV_STATE_ACTIVE
+        # hold the simulation (lockstep: time stands still) so that the session does not race the run
+        assert ground.command(MAV_CMD_DO_PAUSE_CONTINUE, 0).result == MAV_RESULT_ACCEPTED
+        ground.wait("HEARTBEAT", system_status=mav.MAV_STATE_STANDBY)  # the link still beats while held
+        params = ground.all_params()
+        assert set(params) == {
+            "BUD_ATTITUDE_REF", "BUD_HOUSEKEEPING", "BUD_LATERAL_LAW", "BUD_MAVLINK",
+            "LAT_GAINSET", "LAT_LIM_ROLL", "LAT_LIM_YAW",
+        }  # fmt: skip
+        assert params["LAT_LIM_ROLL"].param_value == pytest.approx(3.0)
+        assert params["BUD_LATERAL_LAW"].param_value == 1000.0
+        assert sorted(p.param_index for p in params.values()) == list(range(len(params)))
+        ground.m.mav.param_request_read_send(1, 1, b"LAT_LIM_YAW", -1)
+        assert ground.wait("PARAM_VALUE", param_id="LAT_LIM_YAW").param_value == pytest.approx(3.0)
+        # a change: LAT_LIM_ROLL 3.0 -> 2.5, answered with the new value
+        ground.m.mav.param_set_send(1, 1, b"LAT_LIM_ROLL", 2.5, mav.MAV_PARAM_TYPE_REAL32)
+        assert ground.wait("PARAM_VALUE", param_id="LAT_LIM_ROLL").param_value == pytest.approx(2.5)
+        # out of range: refused, answered with the value in force, and said why
+        ground.m.mav.param_set_send(1, 1, b"LAT_LIM_YAW", 99.0, mav.MAV_PARAM_TYPE_REAL32)
+        assert ground.wait("PARAM_VALUE", param_id="LAT_LIM_YAW").param_value == pytest.approx(3.0)
+        text = ground.wait("STATUSTEXT", timeout=5)
+        while "param_refused" not in text.text:
+            text = ground.wait("STATUSTEXT", timeout=5)
+        assert text.severity == mav.MAV_SEVERITY_WARNING and "LAT_LIM_YAW" in text.text
+        assert ground.command(MAV_CMD_DO_PAUSE_CONTINUE, 1).result == MAV_RESULT_ACCEPTED
+        err = _finish(proc)
+    finally:
+        stop(proc)
+    assert proc.returncode == 0, err
+    s = load_json(out / "summary.json")
+    assert s["status"] == "ok" and s["frames"] == 12000 and s["mavlink"]["param_sets"] == 1
+    mcap = out / "run.mcap"
+    counts = read_summary(mcap).topics
+    assert counts["/mavlink/tx"] > 0 and counts["/mavlink/rx"] >= 6 and counts["/fsw/uplink"] == 3
+    # HEARTBEAT at 1 Hz of simulation time (those sent while held are stamped with the held instant)
+    tx = _topic(mcap, "/mavlink/tx")
+    running = [m["t_ns"] for m in tx if m["msg"] == "HEARTBEAT" and m["fields"]["system_status"] == 4]
+    assert running[:3] == [50_000_000, 1_050_000_000, 2_050_000_000]
+    assert {b - a for a, b in itertools.pairwise(running)} == {1_000_000_000}
+    assert len(running) == 120
+    # the change is an event at the frame it was in force from, right after the PARAM_SET came in
+    uplink = _topic(mcap, "/fsw/uplink")
+    assert [u["action"] for u in uplink] == ["hold", "param_set", "resume"]
+    change = uplink[1]
+    assert (change["name"], change["old"], change["new"]) == ("LAT_LIM_ROLL", 3.0, 2.5)
+    events = _topic(mcap, "/fsw/events")
+    ev = next(e for e in events if e["name"] == "param_set")
+    t_ev = ev["timestamp"]["sec"] * 1_000_000_000 + ev["timestamp"]["nsec"]
+    assert t_ev == change["t_ns"] == change["frame"] * 10_000_000
+    rx_set = next(m for m in _topic(mcap, "/mavlink/rx") if m["msg"] == "PARAM_SET")
+    assert rx_set["t_ns"] < t_ev <= rx_set["t_ns"] + 10_000_000
+    assert "LAT_LIM_ROLL: 3 -> 2.5" in ev["message"]
+    assert any(e["name"] == "param_refused" and "LAT_LIM_YAW" in e["message"] for e in events)
+    # replay re-applies the change where it was made (the next test shows it matters)
+    r = fswemu("replay", str(mcap), "--json")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert json.loads(r.stdout)["bit_exact"] is True
+    from tools import replay as rp
+
+    rec = rp.load_recorded(mcap)
+    assert [u["action"] for u in rec.uplink] == ["hold", "param_set", "resume"]
+    # the traffic both ways is in the tlog beside run.mcap, readable by mavutil
+    packets = _tlog(out / "run.tlog")
+    kinds = {m.get_type() for m in packets}
+    assert {"HEARTBEAT", "SYS_STATUS", "ATTITUDE", "NAMED_VALUE_FLOAT", "STATUSTEXT", "PARAM_VALUE"} <= kinds
+    assert {"PARAM_SET", "PARAM_REQUEST_LIST", "COMMAND_LONG"} <= kinds  # the uplink too
+    assert len(packets) == counts["/mavlink/tx"] + counts["/mavlink/rx"]
+
+
+def test_limits_change_is_flown_and_replay_needs_it(tmp_path: Path, ground: Ground) -> None:
+    """A gain-set change through the ground: replay re-applies it (bit-exact), without it it diverges."""
+    out = tmp_path / "gains"
+    proc = _start(out, str(LATERAL), "--duration", "120", "--set", ground.url)
+    try:
+        ground.wait("HEARTBEAT", timeout=30)
+        ground.command(MAV_CMD_DO_PAUSE_CONTINUE, 0)
+        ground.m.mav.param_set_send(1, 1, b"LAT_GAINSET", 0.0, mav.MAV_PARAM_TYPE_REAL32)
+        assert ground.wait("PARAM_VALUE", param_id="LAT_GAINSET").param_value == 0.0
+        ground.command(MAV_CMD_DO_PAUSE_CONTINUE, 1)
+        err = _finish(proc)
+    finally:
+        stop(proc)
+    assert proc.returncode == 0, err
+    from tools import replay as rp
+
+    mcap = out / "run.mcap"
+    rec = rp.load_recorded(mcap)
+    (change,) = [u for u in rec.uplink if u["action"] == "param_set"]
+    assert change["name"] == "LAT_GAINSET" and change["old"] == 2.0 and change["new"] == 0.0
+    sent, _ = rp.replay(rec)
+    assert rp.compare(rec, sent)["bit_exact"] is True
+    sent, _ = rp.replay(rec, apply_uplink=False)
+    rep = rp.compare(rec, sent)
+    assert rep["bit_exact"] is False
+    first = rep["first_divergence"]
+    assert first["message"] == "ACCEL_CMD" and first["tick"] >= change["frame"]
+
+
+def test_realtime_heartbeat_fault_command_and_abort(tmp_path: Path, ground: Ground) -> None:
+    """Realtime: 1 Hz HEARTBEAT on the wall clock, a fault command whose effect the review shows, an abort."""
+    out = tmp_path / "rt"
+    proc = _start(out, str(LATERAL), "--mode", "realtime", "--duration", "30", "--set", ground.url)
+    try:
+        first = ground.wait("HEARTBEAT", timeout=30)
+        t0 = time.monotonic()
+        times = [t0]
+        while len(times) < 3:
+            ground.wait("HEARTBEAT", timeout=3)
+            times.append(time.monotonic())
+        gaps = [b - a for a, b in itertools.pairwise(times)]
+        assert all(0.8 < g < 1.2 for g in gaps), gaps
+        assert first.type == mav.MAV_TYPE_FIXED_WING
+        # a hold cannot stop a realtime plant: refused, with the reason
+        assert ground.command(MAV_CMD_DO_PAUSE_CONTINUE, 0).result == MAV_RESULT_DENIED
+        # a bad fault (no such task index): refused
+        assert ground.command(MAV_CMD_INJECT_FAULT, OVERRUN, 0.05, 3000, 42).result == MAV_RESULT_DENIED
+        # lateral_law (task 0) burns 3 ms more in each frame of 50 ms: five budget overruns (1 ms budget)
+        ack = ground.command(MAV_CMD_INJECT_FAULT, OVERRUN, 0.05, 3000, 0)
+        assert ack.result == MAV_RESULT_ACCEPTED
+        time.sleep(0.5)
+        assert ground.command(MAV_CMD_DO_FLIGHTTERMINATION, 1).result == MAV_RESULT_ACCEPTED
+        last = ground.wait("HEARTBEAT", timeout=5, system_status=mav.MAV_STATE_FLIGHT_TERMINATION)
+        assert last.custom_mode == 3
+        err = _finish(proc, 30)
+    finally:
+        stop(proc)
+    assert proc.returncode == 0, err
+    assert "ended by the ground" in err
+    s = load_json(out / "summary.json")
+    assert s["status"] == "ok" and s["stopped_by_ground"] is True
+    assert s["exit"] == {"hub": 0, "fsw": 0, "plant": 0}
+    assert s["frames"] < 3000 and "MAV_CMD_DO_FLIGHTTERMINATION" in s["end"]
+    # five frames of 10 ms (fewer only if a loaded host made the lateness policy skip one of them)
+    injected = s["counters"]["injected_faults"]
+    assert 1 <= injected <= 5 and s["counters"]["budget_overruns"] >= injected
+    assert read_summary(out / "run.mcap").complete
+    r = fswemu("review", str(out / "run.mcap"), "--json")
+    assert r.returncode == 0, r.stderr
+    review = json.loads(r.stdout)
+    counts = review["anomaly_counts"]
+    assert counts["injected_overrun"] == injected and counts["budget_overrun"] >= injected
+    assert any(e["kind"] == "ground_abort" for e in review["timeline"])
+    refused = [e for e in _topic(out / "run.mcap", "/fsw/events") if e["name"] == "command_refused"]
+    assert len(refused) == 2 and "realtime" in refused[0]["message"] and "task index" in refused[1]["message"]
+    assert {m.get_type() for m in _tlog(out / "run.tlog")} >= {"HEARTBEAT", "COMMAND_LONG", "COMMAND_ACK"}
+
+
+def test_lockstep_abort_ends_the_run_cleanly(tmp_path: Path, ground: Ground) -> None:
+    out = tmp_path / "abort"
+    proc = _start(out, str(LATERAL), "--duration", "3600", "--set", ground.url)
+    try:
+        ground.wait("HEARTBEAT", timeout=30)
+        assert ground.command(MAV_CMD_DO_FLIGHTTERMINATION, 1).result == MAV_RESULT_ACCEPTED
+        err = _finish(proc, 60)
+    finally:
+        stop(proc)
+    s = load_json(out / "summary.json")
+    assert proc.returncode == 0, err
+    assert s["status"] == "ok" and s["stopped_by_ground"] is True and s["exit"]["plant"] == 0
+    r = fswemu("replay", str(out / "run.mcap"), "--json")
+    assert r.returncode == 0 and json.loads(r.stdout)["bit_exact"] is True
+
+
+def test_passive_link_all_scenario_and_disabled_link(tmp_path: Path, ground: Ground) -> None:
+    """all.toml: a rocket with attitude and position; [mavlink] enabled = false: no traffic, no tlog."""
+    out = tmp_path / "all"
+    r = fswemu("run", str(ALL), "--out", str(out), "--duration", "3", "-q", "--set", ground.url, timeout=180)
+    assert r.returncode == 0, r.stderr
+    tx = _topic(out / "run.mcap", "/mavlink/tx")
+    hb = next(m for m in tx if m["msg"] == "HEARTBEAT")
+    assert hb["fields"]["type"] == mav.MAV_TYPE_ROCKET
+    names = {m["fields"]["name"] for m in tx if m["msg"] == "NAMED_VALUE_FLOAT"}
+    assert {"omega", "alpha3", "tip_err_mm", "p", "a_roll_cmd"} <= names
+    assert {"ATTITUDE", "LOCAL_POSITION_NED", "SYS_STATUS", "SYSTEM_TIME", "TIMESYNC"} <= {m["msg"] for m in tx}
+    st = next(m for m in tx if m["msg"] == "SYSTEM_TIME")
+    assert st["fields"]["time_unix_usec"] == st["t_ns"] // 1000  # simulation time
+    assert (out / "run.tlog").stat().st_size > 0
+    off = tmp_path / "off"
+    r = fswemu("run", str(LATERAL), "--out", str(off), "--duration", "2", "-q", "--set", "mavlink.enabled=false")
+    assert r.returncode == 0, r.stderr
+    assert not (off / "run.tlog").exists()
+    assert "/mavlink/tx" not in read_summary(off / "run.mcap").topics
+    assert "mavlink" not in load_json(off / "summary.json")
+    r = fswemu("run", str(LATERAL), "--out", str(off), "-q", "--set", 'mavlink.url="tcp:1.2.3.4"')
+    assert r.returncode == 2 and "udpout:HOST:PORT" in r.stderr and "Traceback" not in r.stderr
+
+
+# -- the parts alone ------------------------------------------------------------------------------------------
+def _lateral_executive(*sets: str) -> Any:
+    from bus.telemetry import TelemetryLink
+    from flight_sw.config import build_flight_software
+    from flight_sw.executive.executive import Executive
+    from tools.scenario import load_scenario, scenario_catalogue
+
+    scn = load_scenario(LATERAL, list(sets))
+    cat = scenario_catalogue(scn.resolved)
+    fsw = build_flight_software(scn.resolved, cat)
+    return Executive(fsw.schedule, fsw.tasks, cat, fsw.config, lambda _f: None, TelemetryLink(None)), cat
+
+
+class _Counters(dict[str, int]):
+    def __missing__(self, key: str) -> int:
+        return 0
+
+
+def test_task_messages_follow_simulation_time() -> None:
+    ex, _cat = _lateral_executive()
+    task = ex.tasks["mavlink"]
+    assert [i.signal.split(".")[0] for i in task.inputs if i.signal.startswith("NAV")] == []  # no launch vehicle
+    assert all(i.optional for i in task.inputs)
+    seen: list[tuple[int, str]] = []
+    c = _Counters(frame_overruns=2, budget_overruns=3, stale_inputs=70000, malformed_frames=4, safe_mode=0)
+    c["peak_frame_exec_ns"] = 2_500_000  # a quarter of the 10 ms frame
+    for k in range(21):
+        t = k * 100_000_000
+        ctx = TaskContext(frame=k * 10 + 5, t_ns=t, values=(0.1,) * len(task.inputs), fresh=(True,) * len(task.inputs))
+        ctx.counters = c
+        task.step(ctx)
+        seen.extend((t, m[0]) for m in task.outbox)
+        if t == 1_000_000_000:
+            status = next(m for m in task.outbox if m[0] == "SYS_STATUS")[1]
+            assert status[3] == 250  # load: peak utilisation in 0.1 %
+            assert status[9:13] == (2, 3, 65535, 4)  # frame, budget overruns, stale (saturated), malformed
+    beats = [t for t, n in seen if n == "HEARTBEAT"]
+    assert beats == [0, 1_000_000_000, 2_000_000_000]
+    assert sum(n == "ATTITUDE" for _t, n in seen) == 21  # 10 Hz
+    assert [t for t, n in seen if n == "NAMED_VALUE_FLOAT"][:1] == [0]
+    assert sum(n == "NAMED_VALUE_FLOAT" for _t, n in seen) == 5 * 9  # 2 Hz x the lateral scenario's 9 values
+    ctx = TaskContext(t_ns=2_100_000_000, values=(0.1,) * len(task.inputs), fresh=(False,) * len(task.inputs))
+    ctx.counters = c
+    task.step(ctx)
+    assert "ATTITUDE" not in {m[0] for m in task.outbox}  # stale values are not shown
+
+
+def test_task_rates_are_checked_against_the_schedule() -> None:
+    from bus.schema import ConfigError
+
+    with pytest.raises(ConfigError, match="attitude_hz = 50 is faster than the mavlink task runs"):
+        _lateral_executive("mavlink.attitude_hz=50")
+    with pytest.raises(ConfigError, match="udpout:HOST:PORT"):
+        _lateral_executive('mavlink.url="udpout:localhost"')
+
+
+def test_parameters_ranges_and_setters() -> None:
+    ex, _cat = _lateral_executive()
+    table = ParamTable.collect(ex)
+    lat = ex.tasks["lateral_law"]
+    assert table.value("LAT_LIM_ROLL") == 3.0
+    ch = table.set("LAT_LIM_ROLL", 2.0)
+    assert (ch.old, ch.new) == (3.0, 2.0) and lat.limits == (2.0, 3.0)
+    with pytest.raises(ParamError, match="out of range"):
+        table.set("LAT_LIM_ROLL", 5.0)
+    with pytest.raises(ParamError, match="whole number"):
+        table.set("LAT_GAINSET", 1.5)
+    with pytest.raises(ParamError, match="finite"):
+        table.set("LAT_LIM_YAW", float("nan"))
+    names = [Path(p).name for p in lat.describe()["gain_sets"]]
+    assert names == sorted(names) and names[int(table.value("LAT_GAINSET"))] == "lateral_rho_0.json"
+    k_before = lat.K
+    table.set("LAT_GAINSET", names.index("lateral_rho_100000.json"))
+    assert lat.gains.path.name == "lateral_rho_100000.json" and k_before != lat.K
+    # budgets: frame 50 holds lateral_law, attitude_ref and housekeeping: 9 ms + 0.5 + 1 > 10 ms
+    assert table.set("BUD_LATERAL_LAW", 2000).new == 2000.0
+    assert ex.budget_ns("lateral_law") == 2_000_000
+    with pytest.raises(ParamError, match="minor frame 50 would hold 10500"):
+        table.set("BUD_LATERAL_LAW", 9000)
+    assert ex.budget_ns("lateral_law") == 2_000_000
+
+
+def test_robot_shaper_parameter() -> None:
+    from bus.telemetry import TelemetryLink
+    from flight_sw.config import build_flight_software
+    from flight_sw.executive.executive import Executive
+    from tools.scenario import load_scenario, scenario_catalogue
+
+    scn = load_scenario(ROBOT)
+    cat = scenario_catalogue(scn.resolved)
+    fsw = build_flight_software(scn.resolved, cat)
+    ex = Executive(fsw.schedule, fsw.tasks, cat, fsw.config, lambda _f: None, TelemetryLink(None))
+    table = ParamTable.collect(ex)
+    robot = ex.tasks["robot_joint"]
+    for k in range(50):
+        ex.run_frame(k, k * ex.period_ns, k * ex.period_ns)
+    history = list(robot.filter.history)
+    assert table.set("ROB_SHAPER", 1).old == 2.0  # zvd -> zv
+    assert robot.cfg["shaper"] == "zv" and robot.drive_msg[3] == 1
+    assert robot.filter.history == history[-robot.filter.depth :]  # the command's memory carries over
+    table.set("ROB_SHAPER", 0)
+    assert robot.filter is None and robot.describe()["shaper"] == "none"
+    ex.run_frame(50, 50 * ex.period_ns, 50 * ex.period_ns)
+
+
+def test_uplink_handler_parameters() -> None:
+    h = example_handler()
+    gcs = mav.MAVLink(None, 255, 190)
+    (a,) = h.handle(gcs.param_request_list_encode(1, 1))
+    assert isinstance(a, StreamParams) and a.indices == (0, 1, 2)
+    (a,) = h.handle(gcs.param_request_read_encode(1, 1, b"", 1))
+    assert isinstance(a, Reply) and a.message[0] == "PARAM_VALUE" and a.message[1][0] == b"LAT_LIM_ROLL"
+    (a,) = h.handle(gcs.param_request_read_encode(1, 0, b"ROB_SHAPER", -1))
+    assert isinstance(a, Reply) and a.message[1][1:] == (2.0, 9, 3, 2)
+    assert h.handle(gcs.param_set_encode(1, 1, b"LAT_LIM_ROLL", 2.0, 9)) == [SetParam("LAT_LIM_ROLL", 2.0)]
+    reply, note = h.handle(gcs.param_set_encode(1, 1, b"LAT_LIM_ROLL", 7.0, 9))
+    assert isinstance(reply, Reply) and reply.message[1][1] == 3.0  # unchanged
+    assert isinstance(note, Note) and note.name == "param_refused" and "out of range" in note.text
+    (note,) = h.handle(gcs.param_set_encode(1, 1, b"NO_SUCH", 1.0, 9))
+    assert isinstance(note, Note) and "no such parameter" in note.text
+    assert h.handle(gcs.param_set_encode(7, 1, b"LAT_LIM_ROLL", 2.0, 9)) == []  # another system's
+    (a,) = h.handle(gcs.timesync_encode(0, 123))
+    assert a == TimesyncReply(123)
+    assert h.handle(gcs.timesync_encode(5, 123)) == []  # a reply to our own request
+    assert h.handle(gcs.heartbeat_encode(6, 8, 0, 0, 0)) == []
+
+
+def _cmd(h: Any, cmd: int, *p: float, confirmation: int = 0) -> list[Any]:
+    gcs = mav.MAVLink(None, 255, 190)
+    q = [*p, 0, 0, 0, 0, 0, 0, 0][:7]
+    return list(h.handle(gcs.command_long_encode(1, 1, cmd, confirmation, *q)))
+
+
+def _result(actions: list[Any]) -> int:
+    (ack,) = [a for a in actions if isinstance(a, Reply) and a.message[0] == "COMMAND_ACK"]
+    return int(ack.message[1][1])
+
+
+def test_uplink_handler_commands() -> None:
+    h = example_handler()
+    acts = _cmd(h, MAV_CMD_DO_PAUSE_CONTINUE, 0)
+    assert _result(acts) == MAV_RESULT_ACCEPTED and Hold() in acts
+    h.held = True
+    acts = _cmd(h, MAV_CMD_DO_PAUSE_CONTINUE, 1)
+    assert _result(acts) == MAV_RESULT_ACCEPTED and Resume() in acts
+    assert _result(_cmd(h, MAV_CMD_DO_PAUSE_CONTINUE, 7)) == MAV_RESULT_DENIED
+    acts = _cmd(h, MAV_CMD_DO_FLIGHTTERMINATION, 1)
+    assert _result(acts) == MAV_RESULT_ACCEPTED and any(isinstance(a, Abort) for a in acts)
+    assert _result(_cmd(h, MAV_CMD_DO_FLIGHTTERMINATION, 0)) == MAV_RESULT_DENIED
+    assert _result(_cmd(h, 520)) == MAV_RESULT_UNSUPPORTED
+    rt = example_handler(realtime=True)
+    acts = _cmd(rt, MAV_CMD_DO_PAUSE_CONTINUE, 0)
+    assert _result(acts) == MAV_RESULT_DENIED and any(isinstance(a, Note) and "realtime" in a.text for a in acts)
+
+
+def test_uplink_handler_fault_commands() -> None:
+    h = example_handler()
+    acts = _cmd(h, MAV_CMD_INJECT_FAULT, OVERRUN, 0.1, 2500, 0)
+    (inj,) = [a for a in acts if isinstance(a, Inject)]
+    assert inj.fault == {"kind": "overrun", "duration_s": pytest.approx(0.1), "extra_us": 2500.0, "task": "lateral_law"}
+    assert inj.extra == {} and inj.command == MAV_CMD_INJECT_FAULT
+    # a bus fault names its message by CAN ID: the hub needs the id
+    acts = _cmd(h, MAV_CMD_INJECT_FAULT, FAULT_KINDS.index("drop"), 0.5, 0, 256)
+    (inj,) = [a for a in acts if isinstance(a, Inject)]
+    assert inj.fault["message"] == "AIR_RATES" and inj.extra == {"can_id": 256, "extended": False}
+    for bad in ((99,), (OVERRUN, 0.1, 2500, 9), (FAULT_KINDS.index("drop"), 0.5, 0, 12345), (0.5,)):
+        acts = _cmd(h, MAV_CMD_INJECT_FAULT, *bad)
+        assert _result(acts) == MAV_RESULT_DENIED and not any(isinstance(a, Inject) for a in acts)
+        assert any(isinstance(a, Note) and a.name == "command_refused" for a in acts)
+    # re-sent with confirmation > 0 (our ACK was lost): answered again, not injected twice
+    first = _cmd(h, MAV_CMD_INJECT_FAULT, OVERRUN, 0.1, 2500, 1)
+    again = _cmd(h, MAV_CMD_INJECT_FAULT, OVERRUN, 0.1, 2500, 1, confirmation=1)
+    assert any(isinstance(a, Inject) for a in first) and not any(isinstance(a, Inject) for a in again)
+
+
+def test_uplink_handler_survives_any_bytes() -> None:
+    import random
+
+    h = example_handler()
+    rnd = random.Random(7)
+    gcs = mav.MAVLink(None, 255, 190)
+    good = gcs.param_request_list_encode(1, 1).pack(gcs)
+    for _ in range(300):
+        junk = bytes(rnd.randrange(256) for _ in range(rnd.randrange(1, 300)))
+        h.feed(junk)
+        h.feed(junk[: rnd.randrange(len(junk) + 1)] + good)
+    assert h.bad_packets > 0
+    assert any(isinstance(a, StreamParams) for a in h.feed(good))
+
+
+def test_statustext_chunks() -> None:
+    assert text_chunks("short") == [b"short"]
+    long = "budget_overrun: lateral_law took 3016 µs of its 1000 µs budget in frame 1234, " * 2
+    chunks = text_chunks(long)
+    assert 1 < len(chunks) <= 4 and all(len(c) <= 50 for c in chunks)
+    assert b"".join(chunks).decode().startswith("budget_overrun: lateral_law took 3016 µs")  # whole characters
+    assert text_chunks("x" * 100) == [b"x" * 50, b"x" * 50, b""]  # a full last chunk is terminated
+    assert text_chunks("y" * 500)[-1].endswith(b"...")
