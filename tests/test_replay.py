@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 import pytest
-from conftest import LATERAL, REPO, fswemu
+from conftest import LATERAL, REPO, fswemu, load_json
 
 SCEN = REPO / "scenarios"
 
@@ -273,3 +273,20 @@ def test_the_review_report_renders_in_headless_chromium(tmp_path: Path) -> None:
     assert console == [], console
     png = shot.read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 50_000  # a page with plots, not a blank one
+
+
+@pytest.mark.parametrize("policy", ["catch_up", "skip"])
+def test_a_realtime_run_with_late_frames_replays_bit_exact(tmp_path: Path, policy: str) -> None:
+    # A 25 ms overrun in a 10 ms frame makes the next wake-up late: one catch-up (or one skip) decision,
+    # counted once in housekeeping, and the overrun already in the recorded execution times.
+    out = tmp_path / policy
+    inject = 'inject=[{kind="overrun", task="lateral_law", frames=[100, 200], extra_us=25000}]'
+    r = fswemu(
+        "run", str(LATERAL), "--mode", "realtime", "--duration", "3", "-q", "--out", str(out),
+        "--set", f'executive.lateness_policy="{policy}"', "--set", inject,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    counters = load_json(out / "summary.json")["counters"]
+    assert counters["multi_slot_catchups" if policy == "catch_up" else "skip_events"] >= 2
+    rc, rep = _replay(out / "run.mcap")
+    assert rc == 0 and rep["bit_exact"], rep["first_divergence"]

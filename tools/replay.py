@@ -257,7 +257,9 @@ class _UplinkReplay:
                     ) from None
             elif r.get("action") == "abort":
                 ex.request_stop(str(r.get("text", "ended by the ground")))
-            elif r.get("action") == "fault_armed":  # a run-time overrun, with the frames it was armed for
+            elif r.get("action") == "fault_armed" and ex.config.mode != "realtime":
+                # a run-time overrun, with the frames it was armed for (a realtime recording's execution
+                # times already hold it)
                 ex.control({"op": "inject", "fault": r["fault"]})
 
 
@@ -309,7 +311,9 @@ def replay(
         fsw.config,
         send,
         tel,
-        injections=fsw.injections,
+        # realtime: the recorded execution times already hold the injected overruns (burning them again
+        # here would count them twice); lockstep: the cost model adds them, as in the run
+        injections=() if rec.realtime else fsw.injections,
         cost_model=cost,
     )
     holder.append(ex)
@@ -345,13 +349,23 @@ def _replay_realtime(rec: Recorded, ex: Any, bus: _BusLog | None) -> None:
     """Each minor frame as it ran: the input frames it had (up to its last_seq), then the frame (or its skip)."""
     packets = _packets(rec.plant)
     last_seqs = [_packet_last_seq(p) for p in packets]
+    frames = rec.frames
     i = 0
-    for k, start, ready, skipped, catch_up, last_seq in rec.frames:
+    for j, (k, start, ready, skipped, catch_up, last_seq) in enumerate(frames):
         while i < len(packets) and last_seqs[i] <= last_seq:
             if bus is not None:
                 bus.plant(packets[i])
             ex.inputs.ingest(packets[i])
             i += 1
+        # One wake-up's decision is counted once, before its first frame, as Executive.apply_plan does:
+        # a run of skipped frames is one skip event, a run of catch-up frames after a frame one catch-up.
+        if skipped and (j == 0 or not frames[j - 1][3]):
+            n = 1
+            while j + n < len(frames) and frames[j + n][3]:
+                n += 1
+            ex.give_up(range(k, k + n), start, ex.config.policy.kind == "safe_mode")
+        if not skipped and not catch_up and j + 1 < len(frames) and frames[j + 1][4]:
+            ex.counters.multi_slot_catchups += 1
         if skipped:
             ex.skip_frame(k, start)
         else:
