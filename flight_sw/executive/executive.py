@@ -20,6 +20,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar
 
 from bus.catalogue import Catalogue, MessageSpec
+from bus.faults import FaultError, parse_fault
 from bus.telemetry import (
     ACT_DEADLINE_MISSED,
     ACT_INJECTED,
@@ -260,8 +261,6 @@ class Executive:
         """A run-control message from the bus (the hub forwards run-time fault requests to every node)."""
         if msg.get("op") != "inject":
             return
-        from bus.faults import FaultError, parse_fault
-
         try:
             fault = parse_fault(msg.get("fault") or {}, "run-time fault", tasks=self.task_names)
         except FaultError as exc:

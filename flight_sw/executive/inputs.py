@@ -233,6 +233,10 @@ class InputTable:
         self.rx_ns[mi] = t_ns
         self.rx_count[mi] += 1
 
+    def report(self, kind: str, key: int, text: str, t_ns: int | None = None) -> None:
+        """An input problem found outside the table (the lockstep barrier's SYNC checks), rate-limited alike."""
+        self._complain(kind, key, text, t_ns)
+
     def _complain(self, kind: str, key: int, text: str, t_ns: int | None = None) -> None:
         n = self._complaints.get((kind, key), 0) + 1
         self._complaints[(kind, key)] = n

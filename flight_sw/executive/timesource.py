@@ -167,7 +167,7 @@ class LockstepBarrier:
                 return True
         self._sync_candidate = tick
         ex.counters.sync_rejected += 1
-        ex.inputs._complain(
+        ex.inputs.report(
             "sync_implausible",
             0,
             f"SYNC says tick {tick} while frame {k} is next; not believed (a second SYNC in sequence would be)",
