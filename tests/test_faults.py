@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import fswemu
 
 from bus.catalogue import load_catalogue
 from bus.faults import FAULT_KINDS, FaultError, fault_from_command, parse_fault
@@ -242,10 +243,7 @@ def test_fault_runs_replay_bit_exact(name: str, catalogue_run: dict[str, fault_t
     # The monitors and the SYNC checks are functions of the frames received: replay must repeat them exactly.
     # (bus_off of the fsw is the exception: the frames it could not send are not on the bus; docs/faults.md.)
     mcap = catalogue_run[name].mcap
-    r = subprocess.run(
-        [sys.executable, "-m", "tools.cli", "replay", str(mcap), "--json"],
-        cwd=REPO, capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+    r = fswemu("replay", str(mcap), "--json", timeout=300)
     rep = json.loads(r.stdout)
     assert r.returncode == 0 and rep["bit_exact"], rep.get("first_divergence")
 
@@ -262,11 +260,7 @@ def test_a_fault_run_is_reproducible(tmp_path: Path) -> None:
     outs = []
     for i in range(2):
         out = tmp_path / str(i)
-        r = subprocess.run(
-            [sys.executable, "-m", "tools.cli", "run", "scenarios/lateral.toml", "--duration", "2", "--set", inject,
-             "--out", str(out)],
-            cwd=REPO, capture_output=True, text=True, timeout=120,
-        )  # fmt: skip
+        r = fswemu("run", "scenarios/lateral.toml", "--duration", "2", "--set", inject, "--out", str(out), timeout=120)
         assert r.returncode == 0, r.stderr
         outs.append(_digest(out / "run.mcap"))
     assert outs[0] == outs[1] and len(outs[0]) > 500
@@ -290,24 +284,12 @@ def test_fswemu_inject_at_run_time(tmp_path: Path) -> None:
     out = tmp_path / "rt"
     run = _start_run(out, "--mode", "realtime", "--duration", "3")
     try:
-        inj = subprocess.run(
-            [sys.executable, "-m", "tools.cli", "inject", str(out), "drop", "--message", "AIR_RATES",
-             "--duration", "0.2"],
-            cwd=REPO, capture_output=True, text=True, timeout=30,
-        )  # fmt: skip
+        inj = fswemu("inject", str(out), "drop", "--message", "AIR_RATES", "--duration", "0.2", timeout=30)
         assert inj.returncode == 0, inj.stderr
         assert "handed to the hub" in inj.stdout
-        bad = subprocess.run(
-            [sys.executable, "-m", "tools.cli", "inject", str(out), "drop", "--message", "NO_SUCH",
-             "--duration", "0.2"],
-            cwd=REPO, capture_output=True, text=True, timeout=30,
-        )  # fmt: skip
+        bad = fswemu("inject", str(out), "drop", "--message", "NO_SUCH", "--duration", "0.2", timeout=30)
         assert bad.returncode == 2 and "NO_SUCH" in bad.stderr
-        over = subprocess.run(
-            [sys.executable, "-m", "tools.cli", "inject", str(out), "overrun", "--task", "lateral_law",
-             "--extra-us", "12000"],
-            cwd=REPO, capture_output=True, text=True, timeout=30,
-        )  # fmt: skip
+        over = fswemu("inject", str(out), "overrun", "--task", "lateral_law", "--extra-us", "12000", timeout=30)
         assert over.returncode == 0, over.stderr
         assert run.wait(timeout=60) == 0, run.stderr.read() if run.stderr else ""
     finally:
@@ -323,11 +305,18 @@ def test_a_run_time_overrun_in_lockstep_replays_bit_exact(tmp_path: Path) -> Non
     out = tmp_path / "ls"
     run = _start_run(out, "--duration", "200", "-q")
     try:
-        inj = subprocess.run(
-            [sys.executable, "-m", "tools.cli", "inject", str(out), "overrun", "--task", "lateral_law",
-             "--extra-us", "15000", "--duration", "0.05"],
-            cwd=REPO, capture_output=True, text=True, timeout=30,
-        )  # fmt: skip
+        inj = fswemu(
+            "inject",
+            str(out),
+            "overrun",
+            "--task",
+            "lateral_law",
+            "--extra-us",
+            "15000",
+            "--duration",
+            "0.05",
+            timeout=30,
+        )
         assert inj.returncode == 0, inj.stderr
         assert run.wait(timeout=120) == 0, run.stderr.read() if run.stderr else ""
     finally:
@@ -336,9 +325,6 @@ def test_a_run_time_overrun_in_lockstep_replays_bit_exact(tmp_path: Path) -> Non
             run.wait()
     s = json.loads((out / "summary.json").read_text())
     assert s["counters"]["injected_faults"] == 5  # 0.05 s of 10 ms frames
-    r = subprocess.run(
-        [sys.executable, "-m", "tools.cli", "replay", str(out / "run.mcap"), "--json"],
-        cwd=REPO, capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+    r = fswemu("replay", str(out / "run.mcap"), "--json", timeout=300)
     rep = json.loads(r.stdout)
     assert r.returncode == 0 and rep["bit_exact"], rep.get("first_divergence")
