@@ -261,6 +261,73 @@ def mc(runs: int) -> dict[str, float]:
     return out
 
 
+_ACCEL_MC = """
+import json, sys, time
+from tools.mc import fly_case, jobs, load_campaign
+from bus import _accel
+c = load_campaign(sys.argv[1], runs=int(sys.argv[2]) + 1, modes=["pa+psg"])
+todo = jobs(c)
+fly_case(todo[0])  # imports and first-use costs, as in a long campaign's worker
+t0 = time.perf_counter()
+rows = [fly_case(j) for j in todo[1:]]
+dt = time.perf_counter() - t0
+for r in rows:
+    r.pop("wall_s")
+print(json.dumps({"s": dt, "compiled": _accel.active(), "rows": rows}, sort_keys=True))
+"""
+
+
+def _with_pure(pure: bool, fn: Callable[[], Any]) -> Any:
+    old = os.environ.get("FSWEMU_PURE")
+    os.environ["FSWEMU_PURE"] = "1" if pure else "0"
+    try:
+        return fn()
+    finally:
+        if old is None:
+            del os.environ["FSWEMU_PURE"]
+        else:
+            os.environ["FSWEMU_PURE"] = old
+
+
+def accel(cases: int, pairs: int, lockstep_s: float) -> dict[str, Any]:
+    """The compiled hot path against pure Python, side by side: the same Monte Carlo cases (one
+    process each way, alternating) and the same lockstep lateral.toml run; the rows must agree."""
+    from bus import _accel
+
+    if not _accel.check()[0]:
+        return {"accel_available": False, "why": _accel.check()[1]}
+    mc_s: dict[bool, list[float]] = {True: [], False: []}
+    rows: dict[bool, Any] = {}
+    for _ in range(pairs):
+        for pure in (True, False):
+            env = dict(os.environ, FSWEMU_PURE="1" if pure else "0")
+            p = subprocess.run(
+                [sys.executable, "-c", _ACCEL_MC, str(REPO / "scenarios" / "launch_mc.toml"), str(cases)],
+                cwd=REPO, env=env, capture_output=True, text=True, timeout=1800, check=True,
+            )  # fmt: skip
+            out = json.loads(p.stdout)
+            if out["compiled"] == pure:
+                raise RuntimeError(f"FSWEMU_PURE={int(pure)} did not select the {'pure' if pure else 'compiled'} build")
+            mc_s[pure].append(out["s"] / cases)
+            if rows.setdefault(pure, out["rows"]) != out["rows"]:
+                raise RuntimeError("the same Monte Carlo cases gave different rows on a second run")
+    if rows[True] != rows[False]:
+        raise RuntimeError("the compiled hot path gave other Monte Carlo rows than pure Python")
+    ls: dict[bool, list[float]] = {True: [], False: []}
+    for _ in range(pairs):
+        for pure in (True, False):
+            ls[pure].append(_with_pure(pure, lambda: lockstep(lockstep_s))["chain"])
+    return {
+        "accel_available": True,
+        "accel_mc_case_s_pure": statistics.median(mc_s[True]),
+        "accel_mc_case_s_compiled": statistics.median(mc_s[False]),
+        "accel_mc_speedup": statistics.median(mc_s[True]) / statistics.median(mc_s[False]),
+        "accel_lockstep_frames_per_s_pure": statistics.median(ls[True]),
+        "accel_lockstep_frames_per_s_compiled": statistics.median(ls[False]),
+        "accel_lockstep_speedup": statistics.median(ls[False]) / statistics.median(ls[True]),
+    }
+
+
 def robot(duration_s: float | None) -> dict[str, float]:
     """The 500 Hz robot scenario in lockstep with 3 processes and full logging: simulated over wall seconds.
 
@@ -406,15 +473,22 @@ def bench(*, as_json: bool = False, quick: bool = False, only: list[str] | None 
     reps = 1 if quick else 3
     every = [
         "ipc", "lockstep", "hub", "mcap", "codec", "design", "realtime", "mc", "robot", "budget", "replay", "mavlink",
+        "accel",
     ]  # fmt: skip
     want = set(only or every)
-    res: dict[str, Any] = {"machine": {"cpus": len(_cpus()), "python": sys.version.split()[0]}, "repeats": reps}
+    from bus import _accel
+
+    hot = "mypyc" if _accel.active() else "python"
+    machine = {"cpus": len(_cpus()), "python": sys.version.split()[0], "hot_path": hot}
+    res: dict[str, Any] = {"machine": machine, "repeats": reps}
+    say_build = f"hot path: {machine['hot_path']} ({_accel.status()['why']}; fswemu accel)"
     spread: dict[str, list[float]] = {}
 
     def say(text: str) -> None:
         if not as_json:
             print(text, flush=True)
 
+    say(say_build)
     if "ipc" in want:
         res["ipc_floor_frames_per_s"], spread["ipc_floor_frames_per_s"] = _median(
             lambda: ipc_floor(5_000 if quick else 20_000), reps
@@ -535,6 +609,19 @@ def bench(*, as_json: bool = False, quick: bool = False, only: list[str] | None 
         res["mavlink_lateness_p99_delta_us"] = max(
             res[k]["delta_p99_us"] for k in ("mavlink", "mavlink_1khz") if k in res
         )
+    if "accel" in want:
+        a = accel(2 if quick else 4, 1 if quick else 3, 20.0 if quick else 60.0)
+        res.update({k: round(v, 3) if isinstance(v, float) else v for k, v in a.items()})
+        if a["accel_available"]:
+            say(
+                f"compiled hot path against pure Python (identical rows): Monte Carlo case "
+                f"{a['accel_mc_case_s_pure']:.2f} -> {a['accel_mc_case_s_compiled']:.2f} s "
+                f"({a['accel_mc_speedup']:.2f}x); "
+                f"lockstep lateral.toml {a['accel_lockstep_frames_per_s_pure']:,.0f} -> "
+                f"{a['accel_lockstep_frames_per_s_compiled']:,.0f} frames/s ({a['accel_lockstep_speedup']:.2f}x)"
+            )
+        else:
+            say(f"compiled hot path: not measured ({a['why']}; fswemu accel build)")
     if "ipc_floor_frames_per_s" in res and "lockstep_frames_per_s" in res:
         res["lockstep_to_floor_ratio"] = res["lockstep_frames_per_s"] / res["ipc_floor_frames_per_s"]
         say(f"lockstep / IPC floor: {res['lockstep_to_floor_ratio']:.2f}")

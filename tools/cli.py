@@ -519,9 +519,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--only", action="append", metavar="NAME", help="run only these benchmarks (repeatable)")
     b.set_defaults(fn=_cmd_bench)
 
+    from tools.accel import add_parser as add_accel
     from tools.fuzz import add_parser as add_fuzz
 
     add_fuzz(sub)
+    add_accel(sub)
     return ap
 
 

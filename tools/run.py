@@ -108,7 +108,10 @@ def _preexec(cpus: set[int] | None) -> Any:
 def _versions() -> dict[str, str]:
     from importlib import metadata
 
-    out = {"python": platform.python_version()}
+    from bus import _accel
+
+    # which build ran the hot path: the results are the same, the speed is not (bus/_accel.py)
+    out = {"python": platform.python_version(), "hot_path": "mypyc" if _accel.active() else "python"}
     for pkg in ("fswemu", "numpy", "python-can", "mcap", "pymavlink", "cantools", "zstandard", "msgspec"):
         try:
             out[pkg] = metadata.version(pkg)

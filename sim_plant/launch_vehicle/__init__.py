@@ -11,3 +11,7 @@
 The flight software does not import this package (separate process): README.md states every frame,
 convention and equation an onboard predictor needs to replicate.
 """
+
+from bus._accel import extend_path
+
+extend_path(__path__, __name__)  # the compiled hot path, when built and fresh (bus/_accel.py)
