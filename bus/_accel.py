@@ -25,7 +25,11 @@ import sysconfig
 from pathlib import Path
 from typing import Any
 
-# The modules compiled, in dotted form. They must be mypy-clean and must not be monkeypatched.
+# The modules compiled, in dotted form. They must be mypy-clean, must not be monkeypatched or have
+# their classes subclassed by interpreted code (mypyc forbids it), and must not find data through
+# __file__ (it is the build directory). Measured, not guessed: these are where a Monte Carlo case
+# and the lockstep chain spend their time; compiling the lateral task, the aircraft model, the
+# telemetry and the process loops as well changed the lockstep figure by nothing measurable.
 MODULES: tuple[str, ...] = (
     "bus.model",
     "bus.wire",

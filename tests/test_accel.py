@@ -182,3 +182,10 @@ def test_every_compiled_module_exists_and_its_package_asks_for_the_build() -> No
         assert src.is_file(), mod
         init = (src.parent / "__init__.py").read_text()
         assert "extend_path(__path__, __name__)" in init, f"{src.parent}/__init__.py does not load {mod} compiled"
+
+
+def test_no_compiled_module_finds_its_data_through_file() -> None:
+    # compiled, a module's __file__ is in the build directory: a data file next to the source is not there
+    for mod in _accel.MODULES:
+        text = (REPO / (mod.replace(".", "/") + ".py")).read_text()
+        assert "__file__" not in text, f"{mod} uses __file__"
