@@ -18,6 +18,7 @@ check that stats the files and hashes only those whose size or time changed.
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import json
 import os
 import sys
@@ -102,6 +103,24 @@ def check(root: Path | None = None) -> tuple[bool, str]:
     return True, "fresh"
 
 
+def _load_shared(root: Path) -> None:
+    """Load mypyc's shared library, which each module's stub imports by name, into sys.modules.
+
+    Not by adding ``root`` to sys.path: its bus/, flight_sw/ and sim_plant/ have no ``__init__``, so
+    they would be found as namespace packages ahead of an editable install's real ones.
+    """
+    name = f"{GROUP}__mypyc"
+    if name in sys.modules:
+        return
+    lib = root / f"{name}{sysconfig.get_config_var('EXT_SUFFIX')}"
+    spec = importlib.util.spec_from_file_location(name, lib)
+    if spec is None or spec.loader is None:
+        raise ImportError(f"{lib}: not loadable")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+
+
 def active() -> bool:
     """Whether this process uses the compiled modules (decided once, at the first package import)."""
     if "active" not in _state:
@@ -113,7 +132,7 @@ def active() -> bool:
         fresh, why = check(root)
         _state["why"] = why
         if fresh:
-            sys.path.append(str(root))  # the shared library, imported by name by each module's stub
+            _load_shared(root)
             _state["active"] = True
             _state["root"] = root
         elif why != "not built":

@@ -112,6 +112,26 @@ def test_pure_python_and_the_compiled_build_fly_bit_identical_runs() -> None:
 
 
 @needs_build
+def test_the_console_script_from_another_directory_finds_every_package(tmp_path: Path) -> None:
+    # the installed `fswemu` (an editable install, run from elsewhere): the build must not hide the
+    # real packages (it once did, by putting its own bus/ flight_sw/ sim_plant/ tree on sys.path)
+    code = _WHICH.replace("print(", "import flight_sw.apps.registry, tools.mc\nprint(")
+    p = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=tmp_path,
+        env={**os.environ, "FSWEMU_PURE": "0", "PYTHONPATH": ""},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    out = _json(p)
+    assert out["active"] and not any(f.endswith(".py") for f in out["files"].values())
+    fswemu = Path(sys.executable).with_name("fswemu")
+    r = subprocess.run([str(fswemu), "mc", "--help"], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "--runs" in r.stdout, r.stderr
+
+
+@needs_build
 def test_fswemu_pure_ignores_a_fresh_build() -> None:
     out = _json(_python(_WHICH, FSWEMU_PURE="1"))
     assert not out["active"]
