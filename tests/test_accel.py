@@ -209,3 +209,34 @@ def test_no_compiled_module_finds_its_data_through_file() -> None:
     for mod in _accel.MODULES:
         text = (REPO / (mod.replace(".", "/") + ".py")).read_text()
         assert "__file__" not in text, f"{mod} uses __file__"
+
+
+def test_host_steal_share_from_proc_stat(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from tools import hostcpu
+
+    stat = tmp_path / "stat"
+    monkeypatch.setattr(hostcpu, "STAT", stat)
+    stat.write_text("cpu  100 0 50 800 0 0 0 50 0 0\ncpu0 1 2 3\n")
+    a = hostcpu.snapshot()
+    assert a == (1000, 50)
+    stat.write_text("cpu  200 0 60 900 0 0 0 140 0 0\n")  # 300 jiffies more, 90 of them stolen
+    assert hostcpu.steal_pct(a, hostcpu.snapshot()) == 30.0
+    stat.write_text("intr 1 2 3\n")
+    assert hostcpu.snapshot() is None and hostcpu.steal_pct(a, None) is None
+
+
+def test_the_bench_child_flies_its_cases_and_says_which_build_it_ran() -> None:
+    from tools.bench import _ACCEL_MC
+
+    p = subprocess.run(
+        [sys.executable, "-c", _ACCEL_MC, str(REPO / "scenarios" / "launch_mc.toml"), "1"],
+        cwd=REPO,
+        env={**os.environ, "FSWEMU_PURE": "1"},
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    out = _json(p)
+    assert out["compiled"] is False and out["s"] > 0
+    (row,) = out["rows"]
+    assert row["guidance"] == "pa+psg" and "wall_s" not in row and row["perigee_km"] > 600

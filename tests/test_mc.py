@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tools.mc import MODES, Campaign, Dispersion, columns, draw, jobs, load_campaign, run_jobs
+from tools.mc import MODES, TIMING_COLUMNS, Campaign, Dispersion, columns, draw, jobs, load_campaign, run_jobs
 
 REPO = Path(__file__).resolve().parent.parent
 MC = REPO / "scenarios" / "launch_mc.toml"
@@ -109,7 +109,7 @@ def test_local_workers_give_the_serial_rows(campaign: Path) -> None:
     c = load_campaign(MC, runs=2, modes=["none", "pa+psg"])
     got = {(r["case"], r["guidance"]): r for r in run_jobs(jobs(c), workers=2, progress=False)}
     want = rows_of(campaign / "cases.csv")
-    cols = [k for k in columns(c) if k != "wall_s"]
+    cols = [k for k in columns(c) if k not in TIMING_COLUMNS]
     from tools.mc import _cell
 
     for w in want:
@@ -130,7 +130,7 @@ def test_dask_local_cluster_executor(campaign: Path, tmp_path: Path) -> None:
     want = [w for w in rows_of(campaign / "cases.csv") if w["case"] == "0" and w["guidance"] == "pa+psg"]
     assert len(got) == 1
     for k in got[0]:
-        if k != "wall_s":
+        if k not in TIMING_COLUMNS:
             assert got[0][k] == want[0][k], k
 
 

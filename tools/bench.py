@@ -237,42 +237,48 @@ def mc(runs: int) -> dict[str, float]:
     """
     import concurrent.futures as cf
 
-    from tools.mc import fly_case, jobs, load_campaign
+    from tools import hostcpu
+    from tools.mc import TIMING_COLUMNS, fly_case, jobs, load_campaign
 
     c = load_campaign(REPO / "scenarios" / "launch_mc.toml", runs=runs + 2, modes=["pa+psg"])
     todo = jobs(c)
     warm, timed = todo[:2], todo[2:]
     out: dict[str, float] = {}
     fly_case(warm[0])
-    t0 = time.perf_counter()
+    t0, h0 = time.perf_counter(), hostcpu.snapshot()
     serial = [fly_case(j) for j in timed]
     out["mc_1_worker_s"] = time.perf_counter() - t0
+    steal = [hostcpu.steal_pct(h0, hostcpu.snapshot())]
     with cf.ProcessPoolExecutor(max_workers=2) as pool:
         list(pool.map(fly_case, warm))
-        t0 = time.perf_counter()
+        t0, h0 = time.perf_counter(), hostcpu.snapshot()
         parallel = list(pool.map(fly_case, timed))
         out["mc_2_worker_s"] = time.perf_counter() - t0
-    strip = [[{k: v for k, v in r.items() if k != "wall_s"} for r in rows] for rows in (serial, parallel)]
+        steal.append(hostcpu.steal_pct(h0, hostcpu.snapshot()))
+    strip = [[{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows] for rows in (serial, parallel)]
     if strip[0] != strip[1]:
         raise RuntimeError("the two-worker campaign differs from the one-worker campaign")
     out["mc_speedup_1_to_2_workers"] = out["mc_1_worker_s"] / out["mc_2_worker_s"]
     out["mc_runs_per_core_hour"] = 3600.0 * runs / out["mc_1_worker_s"]
     out["mc_1000_runs_min"] = 1000.0 * out["mc_2_worker_s"] / runs / 60.0
+    # the host's share of this VM's CPU while each half ran: a slow figure with a high steal is the host's
+    out["mc_host_steal_pct_1_worker"], out["mc_host_steal_pct_2_workers"] = steal  # type: ignore[assignment]
     return out
 
 
 _ACCEL_MC = """
 import json, sys, time
+from pathlib import Path
 from tools.mc import fly_case, jobs, load_campaign
 from bus import _accel
-c = load_campaign(sys.argv[1], runs=int(sys.argv[2]) + 1, modes=["pa+psg"])
+c = load_campaign(Path(sys.argv[1]), runs=int(sys.argv[2]) + 1, modes=["pa+psg"])
 todo = jobs(c)
 fly_case(todo[0])  # imports and first-use costs, as in a long campaign's worker
 t0 = time.perf_counter()
 rows = [fly_case(j) for j in todo[1:]]
 dt = time.perf_counter() - t0
 for r in rows:
-    r.pop("wall_s")
+    r.pop("wall_s"), r.pop("cpu_s")
 print(json.dumps({"s": dt, "compiled": _accel.active(), "rows": rows}, sort_keys=True))
 """
 
@@ -303,8 +309,10 @@ def accel(cases: int, pairs: int, lockstep_s: float) -> dict[str, Any]:
             env = dict(os.environ, FSWEMU_PURE="1" if pure else "0")
             p = subprocess.run(
                 [sys.executable, "-c", _ACCEL_MC, str(REPO / "scenarios" / "launch_mc.toml"), str(cases)],
-                cwd=REPO, env=env, capture_output=True, text=True, timeout=1800, check=True,
+                cwd=REPO, env=env, capture_output=True, text=True, timeout=1800,
             )  # fmt: skip
+            if p.returncode != 0:
+                raise RuntimeError(f"bench accel: the Monte Carlo child failed: {p.stderr.strip()[-600:]}")
             out = json.loads(p.stdout)
             if out["compiled"] == pure:
                 raise RuntimeError(f"FSWEMU_PURE={int(pure)} did not select the {'pure' if pure else 'compiled'} build")
@@ -552,13 +560,14 @@ def bench(*, as_json: bool = False, quick: bool = False, only: list[str] | None 
     if "mc" in want:
         n = 4 if quick else 16
         m = mc(n)
-        res.update({k: round(v, 3) for k, v in m.items()})
+        res.update({k: round(v, 3) if isinstance(v, float) else v for k, v in m.items()})
         say(
             f"Monte Carlo (launch_mc.toml, PA+PSG, {n} cases after a warm-up, in process): "
             f"1 worker {m['mc_1_worker_s']:.1f} s, "
             f"2 workers {m['mc_2_worker_s']:.1f} s ({m['mc_speedup_1_to_2_workers']:.2f}x, identical rows); "
             f"{m['mc_runs_per_core_hour']:.0f} runs per core-hour; 1000 runs on 2 workers: "
-            f"{m['mc_1000_runs_min']:.1f} min"
+            f"{m['mc_1000_runs_min']:.1f} min; the host took {m['mc_host_steal_pct_1_worker']} % / "
+            f"{m['mc_host_steal_pct_2_workers']} % of this VM's CPU meanwhile"
         )
     if "robot" in want:
         runs = [robot(5.0 if quick else None) for _ in range(reps)]

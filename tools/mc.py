@@ -32,9 +32,11 @@ from typing import Any
 import numpy as np
 
 from bus.schema import ConfigError
+from tools import hostcpu
 
 MODES = ("none", "pa", "pa+psg")
 ELEMENTS = ("a_km", "e", "i_deg", "apogee_km", "perigee_km", "coast_apogee_km", "target_alt_km")
+TIMING_COLUMNS = ("wall_s", "cpu_s")  # measured on this host: not part of a case's result
 ORBIT_COLUMNS = ("apogee_km", "perigee_km", "a_km", "e", "i_deg", "coast_apogee_km", "t_stage4_ignition_s")
 GUIDANCE_COLUMNS = (
     "target_alt_km",
@@ -236,6 +238,7 @@ def fly_case(job: Job) -> dict[str, Any]:
     from tools.scenario import load_scenario
 
     t0 = time.perf_counter()
+    c0 = time.process_time()
     scn = load_scenario(job.scenario, job.sets, seed=job.seed)
     r = scn.resolved
     cat = load_catalogue(
@@ -257,6 +260,7 @@ def fly_case(job: Job) -> dict[str, Any]:
     row["frame_overruns"] = res.counters.get("frame_overruns", 0)
     row["bus_frames"] = res.bus_frames
     row["wall_s"] = round(time.perf_counter() - t0, 3)
+    row["cpu_s"] = round(time.process_time() - c0, 3)  # what the host gave: wall - cpu is waiting or steal
     return row
 
 
@@ -368,7 +372,9 @@ def stats(values: list[float]) -> dict[str, float | int | None]:
     }
 
 
-def summarise(c: Campaign, rows: list[dict[str, Any]], wall_s: float, workers: int) -> dict[str, Any]:
+def summarise(
+    c: Campaign, rows: list[dict[str, Any]], wall_s: float, workers: int, steal_pct: float | None = None
+) -> dict[str, Any]:
     out: dict[str, Any] = {"campaign": c.manifest(), "modes": {}}
     for mode in c.modes:
         rs = [r for r in rows if r["guidance"] == mode]
@@ -401,20 +407,23 @@ def summarise(c: Campaign, rows: list[dict[str, Any]], wall_s: float, workers: i
         ratios[f"sigma_{key}_none_over_pa"] = ratio("none", "pa", key)
         ratios[f"sigma_{key}_pa_over_pa+psg"] = ratio("pa", "pa+psg", key)
     out["sigma_ratios"] = ratios
-    cpu = sum(r["wall_s"] for r in rows)
+    run_wall = sum(r["wall_s"] for r in rows)
+    cpu = sum(r.get("cpu_s") or 0.0 for r in rows)
     out["timing"] = {
         "runs": len(rows),
         "wall_s": round(wall_s, 2),
         "workers": workers,
-        "mean_run_s": round(cpu / len(rows), 3) if rows else None,
-        "runs_per_core_hour": round(3600.0 * len(rows) / cpu, 1) if cpu else None,
+        "mean_run_s": round(run_wall / len(rows), 3) if rows else None,
+        "mean_run_cpu_s": round(cpu / len(rows), 3) if rows else None,
+        "runs_per_core_hour": round(3600.0 * len(rows) / cpu, 1) if cpu else None,  # per hour of CPU received
+        "host_steal_pct": steal_pct,  # the share of this VM's CPU the host took meanwhile (tools/hostcpu.py)
     }
     return out
 
 
 def columns(c: Campaign) -> list[str]:
     cols = ["case", "seed", "guidance", *[d.column for d in c.dispersions], *ORBIT_COLUMNS, *GUIDANCE_COLUMNS]
-    return [*cols, "stage4_ignition", "overruns", "frame_overruns", "bus_frames", "wall_s"]
+    return [*cols, "stage4_ignition", "overruns", "frame_overruns", "bus_frames", *TIMING_COLUMNS]
 
 
 def _cell(v: Any) -> str:
@@ -638,7 +647,7 @@ def rerun(out: Path, case: int, mode: str | None) -> int:
         m = rec["guidance"]
         sets = case_sets(c, values, m)
         row = fly_case(Job(str(c.scenario), sets, c.case_seed(case), case, m, tuple(values.items())))
-        diffs = [k for k in cols if k != "wall_s" and _cell(row.get(k)) != rec.get(k, "")]
+        diffs = [k for k in cols if k not in TIMING_COLUMNS and _cell(row.get(k)) != rec.get(k, "")]
         same = not diffs
         ok &= same
         print(
@@ -690,6 +699,7 @@ def main_mc(
         out.mkdir(parents=True, exist_ok=True)
         (out / "campaign.json").write_text(json.dumps(c.manifest(), indent=2) + "\n")
         t0 = time.perf_counter()
+        cpu0 = hostcpu.snapshot()
         if error_budget_only:
             if not c.dispersions:
                 raise McError(f"{scenario}: --error-budget needs [mc.dispersions]")
@@ -708,7 +718,7 @@ def main_mc(
         rows = _order(c, list(run_jobs(todo, workers=workers, executor=executor, progress=not quiet)))
         wall = time.perf_counter() - t0
         write_cases(out / "cases.csv", c, rows)
-        summary = summarise(c, rows, wall, workers)
+        summary = summarise(c, rows, wall, workers, hostcpu.steal_pct(cpu0, hostcpu.snapshot()))
         target = _target_km(rows)
         summary["target_alt_km"] = target
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -748,7 +758,8 @@ def _print_summary(c: Campaign, s: dict[str, Any], out: Path) -> None:
     t = s["timing"]
     print(
         f"{t['runs']} runs in {t['wall_s']:.0f} s wall on {t['workers']} worker(s): {t['mean_run_s']} s per run, "
-        f"{t['runs_per_core_hour']} runs per core-hour"
+        f"{t['runs_per_core_hour']} runs per core-hour of CPU received"
+        + (f"; the host took {t['host_steal_pct']:.0f} % of this machine's CPU" if t.get("host_steal_pct") else "")
     )
     print(f"wrote {out / 'cases.csv'}, {out / 'summary.json'}, {out / 'dispersion.png'}")
 
