@@ -132,7 +132,12 @@ def active() -> bool:
         fresh, why = check(root)
         _state["why"] = why
         if fresh:
-            _load_shared(root)
+            try:
+                _load_shared(root)
+            except (ImportError, OSError) as exc:  # a damaged build must never stop a run: pure Python
+                fresh, why = False, f"{root}: {exc}"
+                _state["why"] = why
+        if fresh:
             _state["active"] = True
             _state["root"] = root
         elif why != "not built":

@@ -240,3 +240,12 @@ def test_the_bench_child_flies_its_cases_and_says_which_build_it_ran() -> None:
     assert out["compiled"] is False and out["s"] > 0
     (row,) = out["rows"]
     assert row["guidance"] == "pa+psg" and "wall_s" not in row and row["perigee_km"] > 600
+
+
+def test_a_damaged_build_falls_back_to_pure_python(tmp_path: Path) -> None:
+    root = tmp_path / "accel"
+    _fake_build(root)  # fresh by its manifest, but the shared library is not there
+    p = _python(_WHICH, FSWEMU_PURE="0", FSWEMU_ACCEL_DIR=str(root))
+    out = _json(p)
+    assert not out["active"] and all(f.endswith(".py") for f in out["files"].values())
+    assert "compiled modules not used" in p.stderr and str(root) in p.stderr
