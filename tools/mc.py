@@ -238,7 +238,7 @@ def fly_case(job: Job) -> dict[str, Any]:
     from tools.scenario import load_scenario
 
     t0 = time.perf_counter()
-    c0 = time.process_time()
+    c0 = time.thread_time()  # this case alone, also under a threaded (dask) worker
     scn = load_scenario(job.scenario, job.sets, seed=job.seed)
     r = scn.resolved
     cat = load_catalogue(
@@ -260,7 +260,7 @@ def fly_case(job: Job) -> dict[str, Any]:
     row["frame_overruns"] = res.counters.get("frame_overruns", 0)
     row["bus_frames"] = res.bus_frames
     row["wall_s"] = round(time.perf_counter() - t0, 3)
-    row["cpu_s"] = round(time.process_time() - c0, 3)  # what the host gave: wall - cpu is waiting or steal
+    row["cpu_s"] = round(time.thread_time() - c0, 3)  # what the host gave: wall - cpu is waiting or steal
     return row
 
 
