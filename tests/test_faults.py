@@ -6,12 +6,11 @@ from __future__ import annotations
 import json
 import math
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
-from conftest import fswemu
+from conftest import fswemu, start_fswemu, stop
 
 from bus.catalogue import load_catalogue
 from bus.faults import FAULT_KINDS, FaultError, fault_from_command, parse_fault
@@ -269,10 +268,7 @@ def test_a_fault_run_is_reproducible(tmp_path: Path) -> None:
 def _start_run(out: Path, *args: str) -> subprocess.Popen[str]:
     """A lateral run in the background, as a user starts one; returns once it is under way (its run.json
     written, then a second more)."""
-    run = subprocess.Popen(
-        [sys.executable, "-m", "tools.cli", "run", "scenarios/lateral.toml", *args, "--out", str(out)],
-        cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
+    run = start_fswemu("run", "scenarios/lateral.toml", *args, "--out", str(out))
     deadline = time.monotonic() + 20
     while not (out / "run.json").exists() and time.monotonic() < deadline and run.poll() is None:
         time.sleep(0.05)
@@ -293,9 +289,7 @@ def test_fswemu_inject_at_run_time(tmp_path: Path) -> None:
         assert over.returncode == 0, over.stderr
         assert run.wait(timeout=60) == 0, run.stderr.read() if run.stderr else ""
     finally:
-        if run.poll() is None:
-            run.kill()
-            run.wait()
+        stop(run)  # only after a failed assertion: the run ends by itself
     names = [json.loads(d)["name"] for _t, _n, d in iter_topic_data(out / "run.mcap", ["/run/events", "/fsw/events"])]
     assert "injected_drop" in names and "fault_armed" in names and "injected_overrun" in names
 
@@ -320,9 +314,7 @@ def test_a_run_time_overrun_in_lockstep_replays_bit_exact(tmp_path: Path) -> Non
         assert inj.returncode == 0, inj.stderr
         assert run.wait(timeout=120) == 0, run.stderr.read() if run.stderr else ""
     finally:
-        if run.poll() is None:
-            run.kill()
-            run.wait()
+        stop(run)  # only after a failed assertion: the run ends by itself
     s = json.loads((out / "summary.json").read_text())
     assert s["counters"]["injected_faults"] == 5  # 0.05 s of 10 ms frames
     r = fswemu("replay", str(out / "run.mcap"), "--json", timeout=300)

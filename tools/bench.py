@@ -300,8 +300,9 @@ def accel(cases: int, pairs: int, lockstep_s: float) -> dict[str, Any]:
     process each way, alternating) and the same lockstep lateral.toml run; the rows must agree."""
     from bus import _accel
 
-    if not _accel.check()[0]:
-        return {"accel_available": False, "why": _accel.check()[1]}
+    fresh, why = _accel.check()
+    if not fresh:
+        return {"accel_available": False, "why": why}
     mc_s: dict[bool, list[float]] = {True: [], False: []}
     rows: dict[bool, Any] = {}
     for _ in range(pairs):
