@@ -319,13 +319,16 @@ class Plant:
     def begin_tick(self, k: int) -> list[tuple[int, int, int, bytes]]:
         """Log the truth at t_k and return tick k's frames (SYNC first); SYNC says if this is the last tick."""
         t_k = k * self.tick_ns
-        self.log_truth(self._tel, t_k)
         if self.faults.any:
             self._plant_fault(t_k)
         last = k + 1 >= self.n_ticks or any(m.finished(t_k, x) for m, x in zip(self.models, self.states, strict=True))
         if last:
             self.ticks_run = k + 1
-        return self.sensor_frames(k, t_k, last)
+        frames = self.sensor_frames(k, t_k, last)
+        # After the sensors: what truth shares with them (the pilot's input at t_k) is their work, done
+        # once, and the logging cost measured here is the logging's alone.
+        self.log_truth(self._tel, t_k)
+        return frames
 
     def _plant_fault(self, t_ns: int) -> None:
         what = self.faults.begin_tick(t_ns)
