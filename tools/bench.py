@@ -46,6 +46,23 @@ TARGETS = {
     "mavlink_lateness_p99_delta_us": ("<=", 10.0),
 }
 
+# The benchmarks by the name ``--only`` takes, in the order they run, and what each measures.
+BENCHMARKS = {
+    "ipc": "IPC floor: empty lockstep ping-pong through the hub",
+    "lockstep": "lateral.toml in lockstep, 3 processes, full logging; logging cost on the critical path",
+    "hub": "hub forwarding rate",
+    "mcap": "MCAP write rate, ours against the stock writer",
+    "codec": "generated codec against cantools",
+    "design": "lateral eigenstructure design point and sweep",
+    "realtime": "realtime 1 kHz frame-start lateness, with and without SCHED_FIFO",
+    "mc": "launch Monte Carlo, 1 against 2 workers",
+    "robot": "robot.toml in lockstep, real-time factor",
+    "budget": "fswemu budget on a 10-minute log",
+    "replay": "fswemu replay, real-time factor",
+    "mavlink": "realtime lateness with the MAVLink link off and on",
+    "accel": "compiled hot path against pure Python",
+}
+
 
 def _cpus() -> list[int]:
     try:
@@ -229,11 +246,29 @@ def design(repeats: int = 5) -> dict[str, float]:
     return {"design_point_ms": 1e3 * min(point), "design_sweep_s": min(full)}
 
 
-def mc(runs: int) -> dict[str, float]:
-    """The same Monte Carlo cases (launch_mc.toml, PA+PSG) on one worker, then on two, side by side.
+def _spin(n: int) -> int:
+    """Fixed interpreter work with a working set that fits in L1: the host's ceiling for parallel work."""
+    x = 0
+    for _ in range(n):
+        x += 1
+    return x
 
-    Steady state, as in a long campaign: each worker first flies one case untimed (process start,
-    imports), then the ``runs`` cases are timed; the rows must be identical.
+
+SPIN_N = 15_000_000  # about a second of CPU on this VM
+
+
+def mc(runs: int, pairs: int) -> dict[str, Any]:
+    """The same Monte Carlo cases (launch_mc.toml, PA+PSG) on one worker and on two, side by side.
+
+    Both counts run in worker processes of their own (a pool of one against a pool of two), so the
+    comparison is like for like, and in steady state as in a long campaign: each worker first flies
+    one case untimed (process start, imports). The pairs alternate (1, 2, 1, 2, ...) so that a change
+    of the host's load falls on both; the speed-up is the median of the pairs' ratios. The rows of
+    every half must be identical.
+
+    Each pair also times the same fixed loop twice on one worker and once on each of two workers:
+    what two vCPUs of this VM give for perfectly parallel work (on a shared host less than 2x even
+    with no steal), to read the Monte Carlo's speed-up against.
     """
     import concurrent.futures as cf
 
@@ -243,26 +278,54 @@ def mc(runs: int) -> dict[str, float]:
     c = load_campaign(REPO / "scenarios" / "launch_mc.toml", runs=runs + 2, modes=["pa+psg"])
     todo = jobs(c)
     warm, timed = todo[:2], todo[2:]
-    out: dict[str, float] = {}
-    fly_case(warm[0])
-    t0, h0 = time.perf_counter(), hostcpu.snapshot()
-    serial = [fly_case(j) for j in timed]
-    out["mc_1_worker_s"] = time.perf_counter() - t0
-    steal = [hostcpu.steal_pct(h0, hostcpu.snapshot())]
-    with cf.ProcessPoolExecutor(max_workers=2) as pool:
-        list(pool.map(fly_case, warm))
-        t0, h0 = time.perf_counter(), hostcpu.snapshot()
-        parallel = list(pool.map(fly_case, timed))
-        out["mc_2_worker_s"] = time.perf_counter() - t0
-        steal.append(hostcpu.steal_pct(h0, hostcpu.snapshot()))
-    strip = [[{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows] for rows in (serial, parallel)]
-    if strip[0] != strip[1]:
-        raise RuntimeError("the two-worker campaign differs from the one-worker campaign")
-    out["mc_speedup_1_to_2_workers"] = out["mc_1_worker_s"] / out["mc_2_worker_s"]
+
+    def strip(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
+
+    one_s: list[float] = []
+    two_s: list[float] = []
+    ceiling: list[float] = []
+    stolen = {1: [0, 0], 2: [0, 0]}  # jiffies (all, stolen) over every half of that worker count
+    reference: list[dict[str, Any]] | None = None
+    with cf.ProcessPoolExecutor(max_workers=1) as one, cf.ProcessPoolExecutor(max_workers=2) as two:
+        list(one.map(fly_case, warm[:1]))
+        list(two.map(fly_case, warm))
+        for _ in range(pairs):
+            for n, pool, times in ((1, one, one_s), (2, two, two_s)):
+                h0, t0 = hostcpu.snapshot(), time.perf_counter()
+                rows = strip(list(pool.map(fly_case, timed)))
+                times.append(time.perf_counter() - t0)
+                h1 = hostcpu.snapshot()
+                if h0 is not None and h1 is not None:
+                    stolen[n][0] += h1[0] - h0[0]
+                    stolen[n][1] += h1[1] - h0[1]
+                if reference is None:
+                    reference = rows
+                elif rows != reference:
+                    raise RuntimeError(f"the {n}-worker campaign differs from the first one")
+            spun = []
+            for pool in (one, two):
+                t0 = time.perf_counter()
+                list(pool.map(_spin, [SPIN_N, SPIN_N]))
+                spun.append(time.perf_counter() - t0)
+            ceiling.append(spun[0] / spun[1])
+    ratios = [a / b for a, b in zip(one_s, two_s, strict=True)]
+    out: dict[str, Any] = {
+        "mc_1_worker_s": statistics.median(one_s),
+        "mc_2_worker_s": statistics.median(two_s),
+        "mc_speedup_1_to_2_workers": statistics.median(ratios),
+        "mc_pairs": pairs,
+        "mc_speedup_each": [round(r, 3) for r in ratios],
+        "mc_cpu_ceiling_1_to_2_workers": statistics.median(ceiling),
+    }
+    out["mc_speedup_of_ceiling"] = out["mc_speedup_1_to_2_workers"] / out["mc_cpu_ceiling_1_to_2_workers"]
     out["mc_runs_per_core_hour"] = 3600.0 * runs / out["mc_1_worker_s"]
     out["mc_1000_runs_min"] = 1000.0 * out["mc_2_worker_s"] / runs / 60.0
-    # the host's share of this VM's CPU while each half ran: a slow figure with a high steal is the host's
-    out["mc_host_steal_pct_1_worker"], out["mc_host_steal_pct_2_workers"] = steal  # type: ignore[assignment]
+    # the host's share of this VM's CPU while each count ran: a slow figure with a high steal is the host's
+    for n in (1, 2):
+        total, taken = stolen[n]
+        key = "mc_host_steal_pct_1_worker" if n == 1 else "mc_host_steal_pct_2_workers"
+        out[key] = round(100.0 * taken / total, 1) if total > 0 else None
     return out
 
 
@@ -480,11 +543,10 @@ def _median(fn: Callable[[], float], repeats: int) -> tuple[float, list[float]]:
 
 def bench(*, as_json: bool = False, quick: bool = False, only: list[str] | None = None) -> int:
     reps = 1 if quick else 3
-    every = [
-        "ipc", "lockstep", "hub", "mcap", "codec", "design", "realtime", "mc", "robot", "budget", "replay", "mavlink",
-        "accel",
-    ]  # fmt: skip
-    want = set(only or every)
+    unknown = sorted(set(only or ()) - set(BENCHMARKS))
+    if unknown:
+        raise ValueError(f"unknown benchmark {', '.join(unknown)}; choose from {', '.join(BENCHMARKS)}")
+    want = set(only or BENCHMARKS)
     from bus import _accel
 
     hot = "mypyc" if _accel.active() else "python"
@@ -560,15 +622,22 @@ def bench(*, as_json: bool = False, quick: bool = False, only: list[str] | None 
         )
     if "mc" in want:
         n = 4 if quick else 16
-        m = mc(n)
-        res.update({k: round(v, 3) if isinstance(v, float) else v for k, v in m.items()})
+        mcr = mc(n, reps)
+        spread["mc_speedup_1_to_2_workers"] = mcr.pop("mc_speedup_each")
+        res.update({k: round(v, 3) if isinstance(v, float) else v for k, v in mcr.items()})
         say(
-            f"Monte Carlo (launch_mc.toml, PA+PSG, {n} cases after a warm-up, in process): "
-            f"1 worker {m['mc_1_worker_s']:.1f} s, "
-            f"2 workers {m['mc_2_worker_s']:.1f} s ({m['mc_speedup_1_to_2_workers']:.2f}x, identical rows); "
-            f"{m['mc_runs_per_core_hour']:.0f} runs per core-hour; 1000 runs on 2 workers: "
-            f"{m['mc_1000_runs_min']:.1f} min; the host took {m['mc_host_steal_pct_1_worker']} % / "
-            f"{m['mc_host_steal_pct_2_workers']} % of this VM's CPU meanwhile"
+            f"Monte Carlo (launch_mc.toml, PA+PSG, {n} cases after a warm-up, worker processes, {reps} alternated "
+            f"pairs, medians): 1 worker {mcr['mc_1_worker_s']:.1f} s, "
+            f"2 workers {mcr['mc_2_worker_s']:.1f} s ({mcr['mc_speedup_1_to_2_workers']:.2f}x, pairs "
+            f"{', '.join(f'{r:.2f}' for r in spread['mc_speedup_1_to_2_workers'])}; identical rows); "
+            f"{mcr['mc_runs_per_core_hour']:.0f} runs per core-hour; 1000 runs on 2 workers: "
+            f"{mcr['mc_1000_runs_min']:.1f} min; the host took {mcr['mc_host_steal_pct_1_worker']} % / "
+            f"{mcr['mc_host_steal_pct_2_workers']} % of this VM's CPU meanwhile"
+        )
+        say(
+            f"  a fixed loop on 1 against 2 workers (this VM's ceiling for parallel work): "
+            f"{mcr['mc_cpu_ceiling_1_to_2_workers']:.2f}x; "
+            f"the Monte Carlo reaches {mcr['mc_speedup_of_ceiling']:.0%} of it"
         )
     if "robot" in want:
         runs = [robot(5.0 if quick else None) for _ in range(reps)]
@@ -635,7 +704,7 @@ def bench(*, as_json: bool = False, quick: bool = False, only: list[str] | None 
     if "ipc_floor_frames_per_s" in res and "lockstep_frames_per_s" in res:
         res["lockstep_to_floor_ratio"] = res["lockstep_frames_per_s"] / res["ipc_floor_frames_per_s"]
         say(f"lockstep / IPC floor: {res['lockstep_to_floor_ratio']:.2f}")
-    res["spread"] = {k: [round(v, 1) for v in vs] for k, vs in spread.items()}
+    res["spread"] = {k: [round(v, 3 if abs(v) < 10 else 1) for v in vs] for k, vs in spread.items()}
     verdicts = {}
     for key, (op, target) in TARGETS.items():
         v = res.get(key)

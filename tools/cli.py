@@ -207,7 +207,13 @@ def _cmd_salvage(a: argparse.Namespace) -> int:
 def _cmd_bench(a: argparse.Namespace) -> int:
     from tools.bench import bench
 
-    return bench(as_json=a.json, quick=a.quick, only=a.only)
+    # --only takes a name a time (repeatable) or a comma-separated list
+    only = [n.strip() for arg in a.only for n in arg.split(",") if n.strip()] if a.only else None
+    try:
+        return bench(as_json=a.json, quick=a.quick, only=only)
+    except ValueError as exc:
+        print(f"fswemu bench: {exc}", file=sys.stderr)
+        return 2
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -513,10 +519,20 @@ def build_parser() -> argparse.ArgumentParser:
     add_inject(sub)
     add_faults(sub)
 
-    b = sub.add_parser("bench", help="benchmarks, measured side by side in one run")
+    from tools.bench import BENCHMARKS
+
+    b = sub.add_parser(
+        "bench",
+        help="benchmarks, measured side by side in one run",
+        description="Speed figures measured side by side in one run, with their targets (docs/performance.md).",
+        epilog="benchmarks (--only NAME):\n" + "\n".join(f"  {k:<9} {v}" for k, v in BENCHMARKS.items()),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     b.add_argument("--json", action="store_true", help="print the results as JSON")
     b.add_argument("--quick", action="store_true", help="shorter runs (noisier figures)")
-    b.add_argument("--only", action="append", metavar="NAME", help="run only these benchmarks (repeatable)")
+    b.add_argument(
+        "--only", action="append", metavar="NAME", help="run only these benchmarks (repeatable, or NAME,NAME,...)"
+    )
     b.set_defaults(fn=_cmd_bench)
 
     from tools.accel import add_parser as add_accel

@@ -1,0 +1,42 @@
+"""``fswemu bench``: the names ``--only`` takes, and the Monte Carlo pair measurement."""
+
+from __future__ import annotations
+
+import json
+
+from conftest import fswemu
+
+
+def test_an_unknown_benchmark_name_is_refused_with_the_choices() -> None:
+    r = fswemu("bench", "--only", "ipc,lockstepp")
+    assert r.returncode == 2
+    assert "unknown benchmark lockstepp" in r.stderr
+    assert "lockstep" in r.stderr.split("choose from", 1)[1]
+    assert "Traceback" not in r.stderr
+
+
+def test_only_takes_a_comma_separated_list_and_runs_just_those() -> None:
+    r = fswemu("bench", "--only", "codec,design", "--quick", "--json", timeout=300)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    assert {"codec_encode_us", "design_point_ms"} <= res.keys()
+    assert "lockstep_frames_per_s" not in res and "mc_1_worker_s" not in res
+
+
+def test_the_help_lists_every_benchmark_name() -> None:
+    from tools.bench import BENCHMARKS
+
+    r = fswemu("bench", "--help")
+    assert r.returncode == 0
+    for name in BENCHMARKS:
+        assert f"\n  {name} " in r.stdout
+
+
+def test_the_monte_carlo_pairs_give_a_speed_up_and_the_hosts_ceiling() -> None:
+    from tools.bench import mc
+
+    out = mc(1, 1)  # one case a half, one pair: the rows of the two halves must agree or it raises
+    assert out["mc_pairs"] == 1 and len(out["mc_speedup_each"]) == 1
+    assert out["mc_1_worker_s"] > 0 and out["mc_2_worker_s"] > 0
+    assert abs(out["mc_speedup_1_to_2_workers"] - out["mc_speedup_each"][0]) < 1e-3  # one pair: its ratio
+    assert 0.5 < out["mc_cpu_ceiling_1_to_2_workers"] < 2.5
