@@ -257,14 +257,25 @@ def _spin(n: int) -> int:
 SPIN_N = 15_000_000  # about a second of CPU on this VM
 
 
-def mc(runs: int, pairs: int) -> dict[str, Any]:
-    """The same Monte Carlo cases (launch_mc.toml, PA+PSG) on one worker and on two, side by side.
+def _fly_all(todo: list[Any]) -> tuple[int, list[dict[str, Any]]]:
+    """One worker's share: fly these cases in order; (this worker's pid, the rows)."""
+    from tools.mc import fly_case
 
-    Both counts run in worker processes of their own (a pool of one against a pool of two), so the
-    comparison is like for like, and in steady state as in a long campaign: each worker first flies
-    one case untimed (process start, imports). The pairs alternate (1, 2, 1, 2, ...) so that a change
-    of the host's load falls on both; the speed-up is the median of the pairs' ratios. The rows of
-    every half must be identical.
+    return os.getpid(), [fly_case(j) for j in todo]
+
+
+def mc(runs: int, pairs: int) -> dict[str, Any]:
+    """Monte Carlo throughput (launch_mc.toml, PA+PSG) on one worker and on two, side by side.
+
+    As in a long campaign, in steady state and with every worker busy to the end: one worker flies
+    the ``runs`` cases; two workers each fly the same ``runs`` cases at the same time, so both have
+    the same work and neither idles while the other finishes (a short list dealt case by case ends
+    with one worker idle for up to a case: 5-6 % of a 16-case list, which a 1,000-run campaign does
+    not have). ``mc_2_worker_s`` is the time of the same ``runs`` cases' worth of work on two workers
+    (half the time the two took for twice the cases). Each worker first flies a case untimed
+    (process start, imports). The pairs alternate (1, 2, 1, 2, ...) so that a change of the host's
+    load falls on both; the speed-up is the median of the pairs' ratios. Every worker's rows must be
+    identical.
 
     Each pair also times the same fixed loop twice on one worker and once on each of two workers:
     what two vCPUs of this VM give for perfectly parallel work (on a shared host less than 2x even
@@ -273,14 +284,20 @@ def mc(runs: int, pairs: int) -> dict[str, Any]:
     import concurrent.futures as cf
 
     from tools import hostcpu
-    from tools.mc import TIMING_COLUMNS, fly_case, jobs, load_campaign
+    from tools.mc import TIMING_COLUMNS, jobs, load_campaign
 
-    c = load_campaign(REPO / "scenarios" / "launch_mc.toml", runs=runs + 2, modes=["pa+psg"])
+    c = load_campaign(REPO / "scenarios" / "launch_mc.toml", runs=runs + 1, modes=["pa+psg"])
     todo = jobs(c)
-    warm, timed = todo[:2], todo[2:]
+    warm, timed = todo[:1], todo[1:]
 
     def strip(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
+
+    def each_worker(pool: cf.ProcessPoolExecutor, n: int, work: list[Any]) -> list[list[dict[str, Any]]]:
+        done = [f.result() for f in [pool.submit(_fly_all, work) for _ in range(n)]]
+        if len({pid for pid, _ in done}) != n:
+            raise RuntimeError(f"bench: the {n} jobs did not run on {n} different workers")
+        return [rows for _, rows in done]
 
     one_s: list[float] = []
     two_s: list[float] = []
@@ -288,21 +305,22 @@ def mc(runs: int, pairs: int) -> dict[str, Any]:
     stolen = {1: [0, 0], 2: [0, 0]}  # jiffies (all, stolen) over every half of that worker count
     reference: list[dict[str, Any]] | None = None
     with cf.ProcessPoolExecutor(max_workers=1) as one, cf.ProcessPoolExecutor(max_workers=2) as two:
-        list(one.map(fly_case, warm[:1]))
-        list(two.map(fly_case, warm))
+        each_worker(one, 1, warm)
+        each_worker(two, 2, warm)
         for _ in range(pairs):
             for n, pool, times in ((1, one, one_s), (2, two, two_s)):
                 h0, t0 = hostcpu.snapshot(), time.perf_counter()
-                rows = strip(list(pool.map(fly_case, timed)))
-                times.append(time.perf_counter() - t0)
+                shares = each_worker(pool, n, timed)
+                times.append((time.perf_counter() - t0) / n)  # the time of one list's worth of work
                 h1 = hostcpu.snapshot()
                 if h0 is not None and h1 is not None:
                     stolen[n][0] += h1[0] - h0[0]
                     stolen[n][1] += h1[1] - h0[1]
-                if reference is None:
-                    reference = rows
-                elif rows != reference:
-                    raise RuntimeError(f"the {n}-worker campaign differs from the first one")
+                for rows in map(strip, shares):
+                    if reference is None:
+                        reference = rows
+                    elif rows != reference:
+                        raise RuntimeError(f"the {n}-worker campaign differs from the first one")
             spun = []
             for pool in (one, two):
                 t0 = time.perf_counter()
@@ -626,9 +644,9 @@ def bench(*, as_json: bool = False, quick: bool = False, only: list[str] | None 
         spread["mc_speedup_1_to_2_workers"] = mcr.pop("mc_speedup_each")
         res.update({k: round(v, 3) if isinstance(v, float) else v for k, v in mcr.items()})
         say(
-            f"Monte Carlo (launch_mc.toml, PA+PSG, {n} cases after a warm-up, worker processes, {reps} alternated "
-            f"pairs, medians): 1 worker {mcr['mc_1_worker_s']:.1f} s, "
-            f"2 workers {mcr['mc_2_worker_s']:.1f} s ({mcr['mc_speedup_1_to_2_workers']:.2f}x, pairs "
+            f"Monte Carlo (launch_mc.toml, PA+PSG, {n} cases a worker after a warm-up, {reps} alternated "
+            f"pairs, medians): {n} cases on 1 worker {mcr['mc_1_worker_s']:.1f} s, "
+            f"on 2 workers {mcr['mc_2_worker_s']:.1f} s ({mcr['mc_speedup_1_to_2_workers']:.2f}x, pairs "
             f"{', '.join(f'{r:.2f}' for r in spread['mc_speedup_1_to_2_workers'])}; identical rows); "
             f"{mcr['mc_runs_per_core_hour']:.0f} runs per core-hour; 1000 runs on 2 workers: "
             f"{mcr['mc_1000_runs_min']:.1f} min; the host took {mcr['mc_host_steal_pct_1_worker']} % / "

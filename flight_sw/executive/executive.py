@@ -487,10 +487,13 @@ class Executive:
                 c.target_budget_overruns += 1
                 self.task_target_overruns[a.task] += 1
             target_frame_ns += target_ns
+            # Timed apart from the bookkeeping above (cost model, output queue, counters): that is the
+            # executive's work, and the logging cost reported is the record's alone.
+            lt0 = perf()
             buf += tpack(
                 TIMING_LEN, REC_TIMING, k, s.task_index, t_sched, t_act, wall, cpu_ns, target_ns, a.budget_ns, flags
             )
-            log_ns += perf() - w1
+            log_ns += perf() - lt0
             if ctx.events:
                 for level, name, text in ctx.events:
                     self.event(level, name, text, t_ns=t_act, task=a.task)
