@@ -37,6 +37,24 @@ def test_hub_socket_is_private(hub: tuple[Path, subprocess.Popen[str]]) -> None:
     assert path.stat().st_mode & 0o777 == 0o600
 
 
+def _cpu_ticks(pid: int) -> int:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return int(fields[11]) + int(fields[12])  # utime + stime
+
+
+def _wait_until_idle(pid: int, quiet_s: float, timeout_s: float) -> None:
+    """Until the process has used no CPU for ``quiet_s`` (or ``timeout_s`` has passed)."""
+    end = time.monotonic() + timeout_s
+    last, since = _cpu_ticks(pid), time.monotonic()
+    while time.monotonic() < end:
+        time.sleep(0.05)
+        now = _cpu_ticks(pid)
+        if now != last:
+            last, since = now, time.monotonic()
+        elif time.monotonic() - since >= quiet_s:
+            return
+
+
 def test_unmodified_python_can_logger_records_a_run(tmp_path: Path, hub: tuple[Path, subprocess.Popen[str]]) -> None:
     path, _ = hub
     asc = tmp_path / "bus.asc"
@@ -59,6 +77,9 @@ def test_unmodified_python_can_logger_records_a_run(tmp_path: Path, hub: tuple[P
             return sum(1 for ln in lines if " Rx " in ln)
 
         time.sleep(1.0)
+        # Frames it has read but not yet written are lost on SIGINT: on a loaded machine the logger
+        # can still be writing a second after the run, so stop it only once it has gone idle.
+        _wait_until_idle(logger.pid, quiet_s=0.5, timeout_s=20.0)
     finally:
         stop(logger)  # SIGINT: can.logger closes its file cleanly
     assert counted() == expected == 1406
