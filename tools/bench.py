@@ -46,6 +46,10 @@ TARGETS = {
     "mavlink_lateness_p99_delta_us": ("<=", 10.0),
 }
 
+class BenchUsageError(ValueError):
+    """A request the bench cannot take (an unknown benchmark name): said in one line, no traceback."""
+
+
 # The benchmarks by the name ``--only`` takes, in the order they run, and what each measures.
 BENCHMARKS = {
     "ipc": "IPC floor: empty lockstep ping-pong through the hub",
@@ -254,7 +258,7 @@ def _spin(n: int) -> int:
     return x
 
 
-SPIN_N = 15_000_000  # about a second of CPU on this VM
+SPIN_N = 15_000_000  # 0.6-0.7 s of CPU on this VM
 
 
 def _fly_all(todo: list[Any]) -> tuple[int, list[dict[str, Any]]]:
@@ -563,7 +567,7 @@ def bench(*, as_json: bool = False, quick: bool = False, only: list[str] | None 
     reps = 1 if quick else 3
     unknown = sorted(set(only or ()) - set(BENCHMARKS))
     if unknown:
-        raise ValueError(f"unknown benchmark {', '.join(unknown)}; choose from {', '.join(BENCHMARKS)}")
+        raise BenchUsageError(f"unknown benchmark {', '.join(unknown)}; choose from {', '.join(BENCHMARKS)}")
     want = set(only or BENCHMARKS)
     from bus import _accel
 

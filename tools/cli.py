@@ -205,13 +205,13 @@ def _cmd_salvage(a: argparse.Namespace) -> int:
 
 
 def _cmd_bench(a: argparse.Namespace) -> int:
-    from tools.bench import bench
+    from tools.bench import BenchUsageError, bench
 
     # --only takes a name a time (repeatable) or a comma-separated list
     only = [n.strip() for arg in a.only for n in arg.split(",") if n.strip()] if a.only else None
     try:
         return bench(as_json=a.json, quick=a.quick, only=only)
-    except ValueError as exc:
+    except BenchUsageError as exc:
         print(f"fswemu bench: {exc}", file=sys.stderr)
         return 2
 
