@@ -282,8 +282,8 @@ def mc(runs: int, pairs: int) -> dict[str, Any]:
     identical.
 
     Each pair also times the same fixed loop twice on one worker and once on each of two workers:
-    what two vCPUs of this VM give for perfectly parallel work (on a shared host less than 2x even
-    with no steal), to read the Monte Carlo's speed-up against.
+    what two vCPUs of this VM give perfectly parallel work at that moment, to read the Monte Carlo's
+    speed-up against.
     """
     import concurrent.futures as cf
 
@@ -306,7 +306,7 @@ def mc(runs: int, pairs: int) -> dict[str, Any]:
     one_s: list[float] = []
     two_s: list[float] = []
     ceiling: list[float] = []
-    stolen = {1: [0, 0], 2: [0, 0]}  # jiffies (all, stolen) over every half of that worker count
+    stolen = {1: (0, 0), 2: (0, 0)}  # jiffies (all, stolen) summed over every half of that worker count
     reference: list[dict[str, Any]] | None = None
     with cf.ProcessPoolExecutor(max_workers=1) as one, cf.ProcessPoolExecutor(max_workers=2) as two:
         each_worker(one, 1, warm)
@@ -318,8 +318,7 @@ def mc(runs: int, pairs: int) -> dict[str, Any]:
                 times.append((time.perf_counter() - t0) / n)  # the time of one list's worth of work
                 h1 = hostcpu.snapshot()
                 if h0 is not None and h1 is not None:
-                    stolen[n][0] += h1[0] - h0[0]
-                    stolen[n][1] += h1[1] - h0[1]
+                    stolen[n] = (stolen[n][0] + h1[0] - h0[0], stolen[n][1] + h1[1] - h0[1])
                 for rows in map(strip, shares):
                     if reference is None:
                         reference = rows
@@ -344,10 +343,8 @@ def mc(runs: int, pairs: int) -> dict[str, Any]:
     out["mc_runs_per_core_hour"] = 3600.0 * runs / out["mc_1_worker_s"]
     out["mc_1000_runs_min"] = 1000.0 * out["mc_2_worker_s"] / runs / 60.0
     # the host's share of this VM's CPU while each count ran: a slow figure with a high steal is the host's
-    for n in (1, 2):
-        total, taken = stolen[n]
-        key = "mc_host_steal_pct_1_worker" if n == 1 else "mc_host_steal_pct_2_workers"
-        out[key] = round(100.0 * taken / total, 1) if total > 0 else None
+    out["mc_host_steal_pct_1_worker"] = hostcpu.steal_pct((0, 0), stolen[1])
+    out["mc_host_steal_pct_2_workers"] = hostcpu.steal_pct((0, 0), stolen[2])
     return out
 
 
