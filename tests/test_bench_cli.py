@@ -40,3 +40,17 @@ def test_the_monte_carlo_pairs_give_a_speed_up_and_the_hosts_ceiling() -> None:
     assert out["mc_1_worker_s"] > 0 and out["mc_2_worker_s"] > 0
     assert abs(out["mc_speedup_1_to_2_workers"] - out["mc_speedup_each"][0]) < 1e-3  # one pair: its ratio
     assert 0.5 < out["mc_cpu_ceiling_1_to_2_workers"] < 2.5
+
+
+def test_the_native_floor_builds_runs_and_ends_by_itself() -> None:
+    import shutil
+
+    import pytest
+
+    from tools.bench import ipc_floor_native
+
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler here: the bench reports the native floor as null")
+    rates, why = ipc_floor_native(2_000, 2)
+    assert why == "" and len(rates) == 2
+    assert all(r > 1_000 for r in rates)  # 2,000 ticks through three processes; it raises if the chain broke

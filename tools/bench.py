@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -52,7 +53,7 @@ class BenchUsageError(ValueError):
 
 # The benchmarks by the name ``--only`` takes, in the order they run, and what each measures.
 BENCHMARKS = {
-    "ipc": "IPC floor: empty lockstep ping-pong through the hub",
+    "ipc": "IPC floor: empty lockstep ping-pong through the hub, and the same in C (no interpreter)",
     "lockstep": "lateral.toml in lockstep, 3 processes, full logging; logging cost on the critical path",
     "hub": "hub forwarding rate",
     "mcap": "MCAP write rate, ours against the stock writer",
@@ -136,6 +137,33 @@ def ipc_floor(n: int) -> float:
         _start_when_joined(path, {"plant", "fsw"})
         out = _finish([ping, pong, hub])
     return float(json.loads(out[0])["ticks_per_s"])
+
+
+NATIVE_FLOOR_C = REPO / "tools" / "native" / "ipc_floor.c"
+
+
+def ipc_floor_native(n: int, repeats: int) -> tuple[list[float], str]:
+    """The same ping-pong with no interpreter: plant -> relay -> fsw -> relay -> plant in C, on the CPU
+    ``ipc_floor`` uses, with the same packets (one frame each way) over SOCK_SEQPACKET pairs as the
+    hub's. What the kernel and this VM cost a tick: the ceiling of any lockstep chain of three
+    processes here. (frames/s of each repeat, "") or ([], why not) without a C compiler."""
+    from bus.wire import FRAME_HEADER_SIZE, PACKET_HEADER_SIZE
+
+    cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+    if cc is None:
+        return [], "no C compiler (set CC)"
+    if not NATIVE_FLOOR_C.is_file():
+        return [], f"{NATIVE_FLOOR_C} is not installed"
+    packet = PACKET_HEADER_SIZE + FRAME_HEADER_SIZE + 8
+    with tempfile.TemporaryDirectory(prefix="fswemu-bench-") as d:
+        exe = Path(d) / "ipc_floor"
+        r = subprocess.run(
+            [cc, "-O2", "-o", str(exe), str(NATIVE_FLOOR_C)], capture_output=True, text=True, timeout=120
+        )
+        if r.returncode != 0:
+            raise RuntimeError(f"bench: {cc} could not build {NATIVE_FLOOR_C.name}: {r.stderr.strip()[-400:]}")
+        argv = [str(exe), str(n), str(packet), str(packet), str(_cpus()[0])]
+        return [float(json.loads(_finish([_spawn(argv, None)])[0])["ticks_per_s"]) for _ in range(repeats)], ""
 
 
 def hub_rate(n: int, batch: int = 64) -> float:
@@ -584,6 +612,20 @@ def bench(*, as_json: bool = False, quick: bool = False, only: list[str] | None 
             lambda: ipc_floor(5_000 if quick else 20_000), reps
         )
         say(f"IPC floor (empty lockstep ping-pong, 3 processes): {res['ipc_floor_frames_per_s']:,.0f} frames/s")
+        native, why = ipc_floor_native(20_000 if quick else 100_000, reps)
+        if not native:
+            res["ipc_floor_native_frames_per_s"] = None
+            say(f"the same in C: not measured, {why}")
+        else:
+            spread["ipc_floor_native_frames_per_s"] = native
+            res["ipc_floor_native_frames_per_s"] = statistics.median(native)
+            tick_us = 1e6 / res["ipc_floor_native_frames_per_s"]
+            say(
+                f"the same in C (kernel and VM only): {res['ipc_floor_native_frames_per_s']:,.0f} frames/s, "
+                f"{tick_us:.1f} µs a tick (the Python nodes and hub reach "
+                f"{res['ipc_floor_frames_per_s'] / res['ipc_floor_native_frames_per_s']:.0%} of it); at 20,000 "
+                f"frames/s a tick has {50.0 - tick_us:.1f} µs left for all the work of the three processes"
+            )
     if "lockstep" in want:
         runs = [lockstep(30.0 if quick else 120.0) for _ in range(reps)]
         chain = [r["chain"] for r in runs]
