@@ -211,6 +211,13 @@ def test_set_without_equals_or_key(assignment: str) -> None:
         apply_set(copy.deepcopy(RAW), assignment)
 
 
+@pytest.mark.parametrize("key", ["lateral\nlaw.max_age_ms", "lateral_law.max\tage_ms", "lateral_law\x1b.x"])
+def test_set_key_with_a_control_character_is_one_line(key: str) -> None:
+    with pytest.raises(ConfigError, match="control character") as ei:
+        apply_set(copy.deepcopy(RAW), f"{key}=3")
+    assert "\n" not in str(ei.value) and "\t" not in str(ei.value)
+
+
 def test_set_section_only() -> None:
     with pytest.raises(ConfigError, match=r"give section\.key"):
         apply_set(copy.deepcopy(RAW), "scenario=3")

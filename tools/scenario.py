@@ -108,6 +108,8 @@ def apply_set(raw: dict[str, Any], assignment: str) -> str:
     key = key.strip()
     if not sep or not key:
         raise ConfigError(f"--set {assignment!r}: expected KEY=VALUE, e.g. --set lateral_law.max_age_ms=30")
+    if not key.isprintable():  # no key has one, and echoed as it is it would break the one-line error
+        raise ConfigError(f"--set {key!r}: a key cannot hold a control character (a newline or a tab?)")
     parts = key.split(".")
     sections = known_sections()
     if parts[0] not in sections and parts[0] != "inject":
