@@ -35,7 +35,9 @@ def test_the_help_lists_every_benchmark_name() -> None:
 def test_the_monte_carlo_pairs_give_a_speed_up_and_the_hosts_ceiling() -> None:
     from tools.bench import mc
 
-    out = mc(1, 1)  # one case a half, one pair: the rows of the two halves must agree or it raises
+    lines: list[str] = []
+    out = mc(1, 1, lines.append)  # one case a half, one pair: the rows of the two halves must agree or it raises
+    assert len(lines) == 1 and lines[0].startswith("mc: pair 1/1: 1 worker ")
     assert out["mc_pairs"] == 1 and len(out["mc_speedup_each"]) == 1
     assert out["mc_1_worker_s"] > 0 and out["mc_2_worker_s"] > 0
     assert abs(out["mc_speedup_1_to_2_workers"] - out["mc_speedup_each"][0]) < 1e-3  # one pair: its ratio

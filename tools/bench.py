@@ -296,7 +296,7 @@ def _fly_all(todo: list[Any]) -> tuple[int, list[dict[str, Any]]]:
     return os.getpid(), [fly_case(j) for j in todo]
 
 
-def mc(runs: int, pairs: int) -> dict[str, Any]:
+def mc(runs: int, pairs: int, progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Monte Carlo throughput (launch_mc.toml, PA+PSG) on one worker and on two, side by side.
 
     As in a long campaign, in steady state and with every worker busy to the end: one worker flies
@@ -358,6 +358,11 @@ def mc(runs: int, pairs: int) -> dict[str, Any]:
                 list(pool.map(_spin, [SPIN_N, SPIN_N]))
                 spun.append(time.perf_counter() - t0)
             ceiling.append(spun[0] / spun[1])
+            if progress is not None:
+                progress(
+                    f"mc: pair {len(ceiling)}/{pairs}: 1 worker {one_s[-1]:.1f} s, 2 workers {two_s[-1]:.1f} s "
+                    f"({one_s[-1] / two_s[-1]:.2f}x), fixed loop {ceiling[-1]:.2f}x"
+                )
     ratios = [a / b for a, b in zip(one_s, two_s, strict=True)]
     out: dict[str, Any] = {
         "mc_1_worker_s": statistics.median(one_s),
@@ -583,6 +588,11 @@ def mavlink(duration_s: float, repeats: int, schedule: Path | None = None) -> di
     return res
 
 
+def _progress_line(text: str) -> None:
+    """A long benchmark's step, on a terminal (the figures themselves go to stdout)."""
+    print(text, file=sys.stderr, flush=True)
+
+
 def _median(fn: Callable[[], float], repeats: int) -> tuple[float, list[float]]:
     vals = [fn() for _ in range(repeats)]
     return statistics.median(vals), vals
@@ -683,7 +693,7 @@ def bench(*, as_json: bool = False, quick: bool = False, only: list[str] | None 
         )
     if "mc" in want:
         n = 4 if quick else 16
-        mcr = mc(n, reps)
+        mcr = mc(n, reps, _progress_line if sys.stderr.isatty() else None)
         spread["mc_speedup_1_to_2_workers"] = mcr.pop("mc_speedup_each")
         res.update({k: round(v, 3) if isinstance(v, float) else v for k, v in mcr.items()})
         say(
