@@ -186,3 +186,20 @@ def test_bad_mc_section_is_refused_clearly(tmp_path: Path, mc: str, message: str
     r = fswemu("mc", str(scn), "--runs", "1", "--out", str(tmp_path / "o"), "-q")
     assert r.returncode == 2
     assert message in r.stderr and "bad.toml" in r.stderr
+
+
+def test_a_scenario_without_a_launch_vehicle_is_refused_before_any_worker_starts(tmp_path: Path) -> None:
+    r = fswemu("mc", str(REPO / "scenarios" / "lateral.toml"), "--runs", "2", "--out", str(tmp_path / "o"))
+    assert r.returncode == 2
+    assert "lateral.toml: [plant] models = ['aircraft']" in r.stderr and "launch_vehicle" in r.stderr
+    assert "runs on" not in r.stderr  # the campaign did not start
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize(
+    ("value", "message"), [("0", "0: at least one worker"), ("two", "'two' is not a whole number")]
+)
+def test_workers_must_be_a_positive_count(tmp_path: Path, value: str, message: str) -> None:
+    r = fswemu("mc", str(MC), "--runs", "1", "--workers", value, "--out", str(tmp_path / "o"))
+    assert r.returncode == 2
+    assert f"argument --workers: {message}" in r.stderr and "Traceback" not in r.stderr

@@ -36,6 +36,17 @@ examples:
 """
 
 
+def _workers(text: str) -> int:
+    """--workers N: a count of processes, so at least one (argparse says so in one line)."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{n}: at least one worker")
+    return n
+
+
 def _cmd_run(a: argparse.Namespace) -> int:
     from tools.run import RunOptions, run
 
@@ -360,7 +371,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="none|pa|pa+psg",
         help="guidance mode(s), repeatable or comma-separated (default: [mc] guidance, else all three)",
     )
-    m.add_argument("--workers", type=int, help="local worker processes (default: the CPUs available)")
+    m.add_argument("--workers", type=_workers, help="local worker processes (default: the CPUs available)")
     m.add_argument("--executor", metavar="dask://HOST:PORT", help="run the cases on a dask.distributed scheduler")
     m.add_argument("--seed", type=int, help="campaign seed (default: [mc] seed, else 1)")
     m.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario value (repeatable)")
@@ -385,7 +396,7 @@ def build_parser() -> argparse.ArgumentParser:
     rt.add_argument("scenario", help="robot scenario (e.g. scenarios/robot.toml)")
     rt.add_argument("--out", required=True, metavar="DIR", help="output directory")
     rt.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario value (repeatable)")
-    rt.add_argument("--workers", type=int, help="worker processes (default: the CPUs available)")
+    rt.add_argument("--workers", type=_workers, help="worker processes (default: the CPUs available)")
     rt.add_argument(
         "--settle", type=float, default=1.8, metavar="S", help="residual window starts S after each motion ends"
     )

@@ -119,6 +119,11 @@ def load_campaign(
 
     sets = tuple(sets)
     scn = load_scenario(scenario, sets)  # validates the whole scenario as fswemu run would
+    models = list(scn.resolved["plant"]["models"])
+    if "launch_vehicle" not in models:  # said before any worker starts, not by the first case
+        raise ConfigError(
+            f"{scenario}: [plant] models = {models}: fswemu mc flies launch_vehicle cases, and this scenario has none"
+        )
     raw = tomllib.loads(scn.text)
     for s in sets:
         apply_set(raw, s)
@@ -691,6 +696,8 @@ def main_mc(
             return rerun(rerun_dir, case, modes[0] if modes and len(modes) == 1 else None)
         if scenario is None:
             raise McError("give a SCENARIO (or --rerun DIR --case K)")
+        if workers < 1:
+            raise McError(f"--workers {workers}: at least one worker")
         if out is None:
             raise McError("--out DIR is required")
         c = load_campaign(scenario, sets, runs=runs, seed=seed, modes=modes)
