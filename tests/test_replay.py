@@ -290,3 +290,25 @@ def test_a_realtime_run_with_late_frames_replays_bit_exact(tmp_path: Path, polic
     assert counters["multi_slot_catchups" if policy == "catch_up" else "skip_events"] >= 2
     rc, rep = _replay(out / "run.mcap")
     assert rc == 0 and rep["bit_exact"], rep["first_divergence"]
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["info", "{f}"],
+        ["replay", "{f}"],
+        ["budget", "{f}"],
+        ["export", "{f}", "--topic", "/fsw/frame", "{d}/out.csv"],
+        ["diff", "{f}", "{f}"],
+        ["review", "{f}"],
+        ["salvage", "{f}", "{d}/out.mcap"],
+    ],
+)
+def test_every_log_reader_names_a_file_that_is_not_mcap_once_in_one_line(tmp_path: Path, command: list[str]) -> None:
+    junk = tmp_path / "notes.mcap"
+    junk.write_bytes(b"# not a log\n")
+    r = fswemu(*[a.format(f=junk, d=tmp_path) for a in command])
+    assert r.returncode == 2
+    err = r.stderr.strip()
+    assert "\n" not in err and "Traceback" not in err
+    assert err.count(str(junk)) == 1 and "not an MCAP file (starts with b'# not a '" in err

@@ -109,7 +109,7 @@ def load_run(path: Path) -> RunData:
     except FileNotFoundError:
         raise BudgetError(f"{path}: no such file") from None
     except NotMcapError as exc:
-        raise BudgetError(f"{path}: not an MCAP log ({exc})") from None
+        raise BudgetError(str(exc)) from None
     meta = read_metadata(path)
     atts = read_attachments(path)
     if "schedule.toml" not in atts:

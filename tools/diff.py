@@ -57,7 +57,7 @@ def load(path: Path) -> dict[str, Any]:
     except FileNotFoundError:
         raise DiffError(f"{path}: no such file") from None
     except NotMcapError as exc:
-        raise DiffError(f"{path}: not an MCAP log ({exc})") from None
+        raise DiffError(str(exc)) from None
     atts = read_attachments(path)
     meta = read_metadata(path)
     resolved = json.loads(atts["scenario.resolved.json"]) if "scenario.resolved.json" in atts else {}

@@ -43,7 +43,7 @@ def rows(path: Path, topic: str) -> tuple[list[str], list[dict[str, Any]]]:
     except FileNotFoundError:
         raise ExportError(f"{path}: no such file") from None
     except NotMcapError as exc:
-        raise ExportError(f"{path}: not an MCAP log ({exc})") from None
+        raise ExportError(str(exc)) from None
     if topic not in summ.topics:
         known = ", ".join(t for t, n in sorted(summ.topics.items()) if n)
         raise ExportError(f"{path}: no topic {topic!r}; topics with messages: {known}")

@@ -124,7 +124,7 @@ def info(path: Path, *, as_json: bool = False) -> int:
         print(f"fswemu info: {path}: no such file", file=sys.stderr)
         return 2
     except NotMcapError as exc:
-        print(f"fswemu info: {path}: not an MCAP log ({exc})", file=sys.stderr)
+        print(f"fswemu info: {exc}", file=sys.stderr)
         return 2
     st, meta = stats_from_log(path)
     timing = st.summary()

@@ -107,9 +107,10 @@ def log_error_text(path: PathLike, exc: BaseException) -> str:
     if isinstance(exc, FileNotFoundError):
         return f"{path}: no such file"
     if isinstance(exc, NotMcapError):
-        return f"{path}: not an MCAP log ({exc})"
+        return str(exc)  # it names the file and what it starts with
     if isinstance(exc, CorruptLogError):
-        return f"{path}: damaged log: {exc}"
+        text = str(exc).removeprefix(f"{path}: ")  # some name the file already
+        return f"{path}: damaged log: {text}"
     # Intact as MCAP, but its records or attachments are not what a fswemu run writes (foreign, edited)
     return f"{path}: not a fswemu run log as recorded ({type(exc).__name__}: {exc})"
 
