@@ -21,6 +21,7 @@ import socket
 import stat
 import sys
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -116,6 +117,9 @@ class Hub:
         old = os.umask(0o177)  # the socket is created 0600: only this user may join the bus
         try:
             s.bind(str(self.path))
+        except OSError as exc:  # no such directory, no permission, a path longer than AF_UNIX takes
+            s.close()
+            raise HubError(f"{self.path}: cannot create the bus socket there ({exc.strerror or exc})") from None
         finally:
             os.umask(old)
         os.chmod(self.path, 0o600)
@@ -545,8 +549,11 @@ def run_hub(
     exit_when_empty: bool = False,
     ready_fd: int | None = None,
     handshake_ids: frozenset[int] = frozenset(),
+    on_ready: Callable[[], None] | None = None,
 ) -> int:
-    """Serve until SIGTERM/SIGINT, a shutdown request, or (exit_when_empty) the last node leaving."""
+    """Serve until SIGTERM/SIGINT, a shutdown request, or (exit_when_empty) the last node leaving.
+
+    ``on_ready()`` runs once the socket is listening (a HubError before it means nothing was served)."""
     hub = Hub(
         path,
         bitrate=bitrate,
@@ -563,6 +570,8 @@ def run_hub(
     if ready_fd is not None:
         os.write(ready_fd, b"ready\n")
         os.close(ready_fd)
+    if on_ready is not None:
+        on_ready()
     hub.serve_forever()
     return 0
 

@@ -15,6 +15,13 @@ def test_an_unknown_benchmark_name_is_refused_with_the_choices() -> None:
     assert "Traceback" not in r.stderr
 
 
+def test_an_empty_only_is_refused_rather_than_running_everything() -> None:
+    for value in ("", " , "):
+        r = fswemu("bench", "--only", value, "--quick", timeout=60)
+        assert r.returncode == 2 and "--only names no benchmark" in r.stderr
+        assert r.stdout == ""
+
+
 def test_only_takes_a_comma_separated_list_and_runs_just_those() -> None:
     r = fswemu("bench", "--only", "codec,design", "--quick", "--json", timeout=300)
     assert r.returncode == 0, r.stderr

@@ -161,6 +161,14 @@ def test_bad_input_gives_a_short_error_and_no_traceback(tmp_path: Path, args: li
     assert not (tmp_path / "x" / "run.mcap").exists()  # nothing starts on bad input
 
 
+def test_an_out_directory_that_cannot_be_made_is_named_before_anything_starts(tmp_path: Path) -> None:
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    r = fswemu("run", str(LATERAL), "--out", str(blocker / "x"), "-q")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert f"--out {blocker / 'x'}: cannot create the directory (Not a directory)" in r.stderr
+
+
 def test_bad_files_are_named(tmp_path: Path) -> None:
     sched = tmp_path / "sched.toml"
     sched.write_text('minor_frame_hz = 100\n[[activity]]\ntask = "lateral_law"\nrate_hz = 30\nbudget_us = 100\n')

@@ -546,6 +546,23 @@ def test_second_hub_on_the_same_path(bus: Bus) -> None:
     assert a.node_id == 16
 
 
+@pytest.mark.parametrize(
+    ("name", "why"), [("no/such/dir/bus.sock", "No such file or directory"), ("x" * 120, "AF_UNIX path too long")]
+)
+def test_a_path_where_no_socket_can_be_made_is_a_hub_error(tmp_path: Path, name: str, why: str) -> None:
+    with pytest.raises(HubError, match=f"cannot create the bus socket there \\({why}\\)"):
+        Hub(tmp_path / name, log=io.StringIO())
+
+
+def test_fswemu_hub_on_a_bad_path_says_so_in_one_line_and_serves_nothing(tmp_path: Path) -> None:
+    from conftest import fswemu
+
+    r = fswemu("hub", str(tmp_path / "missing" / "bus.sock"), timeout=30)
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines()[-1].startswith("fswemu hub: ")
+    assert "serving" not in r.stderr and "Traceback" not in r.stderr
+
+
 def test_path_that_is_not_a_socket(tmp_path: Path) -> None:
     p = tmp_path / "file.sock"
     p.write_text("x")

@@ -68,9 +68,13 @@ def _cmd_run(a: argparse.Namespace) -> int:
 def _cmd_hub(a: argparse.Namespace) -> int:
     from bus.hub import HubError, run_hub
 
-    print(f"fswemu hub: serving {a.path} at {a.bitrate} bit/s (Ctrl-C to stop)", file=sys.stderr)
+    def ready() -> None:
+        print(f"fswemu hub: serving {a.path} at {a.bitrate} bit/s (Ctrl-C to stop)", file=sys.stderr, flush=True)
+
     try:
-        return run_hub(a.path, bitrate=a.bitrate, data_bitrate=a.data_bitrate, exit_when_empty=a.exit_when_empty)
+        return run_hub(
+            a.path, bitrate=a.bitrate, data_bitrate=a.data_bitrate, exit_when_empty=a.exit_when_empty, on_ready=ready
+        )
     except HubError as exc:
         print(f"fswemu hub: {exc}", file=sys.stderr)
         return 2
@@ -220,6 +224,9 @@ def _cmd_bench(a: argparse.Namespace) -> int:
 
     # --only takes a name a time (repeatable) or a comma-separated list
     only = [n.strip() for arg in a.only for n in arg.split(",") if n.strip()] if a.only else None
+    if a.only and not only:  # `--only ""` (an empty variable in a script) must not mean "everything"
+        print("fswemu bench: --only names no benchmark; `fswemu bench --help` lists them", file=sys.stderr)
+        return 2
     try:
         return bench(as_json=a.json, quick=a.quick, only=only)
     except BenchUsageError as exc:

@@ -200,7 +200,12 @@ class Runner:
 
     def run(self) -> int:
         opts = self.opts
-        opts.out.mkdir(parents=True, exist_ok=True)
+        try:
+            opts.out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:  # a file in the way, no permission: said before anything starts
+            raise ConfigError(f"--out {opts.out}: cannot create the directory ({exc.strerror or exc})") from None
+        if not os.access(opts.out, os.W_OK | os.X_OK):
+            raise ConfigError(f"--out {opts.out}: the directory is not writable")
         rundir = Path(tempfile.mkdtemp(prefix="fswemu-"))  # 0700 by construction
         resolved = self.scn.resolved
         config_path = rundir / "scenario.json"
