@@ -81,6 +81,10 @@ def salvage(src: Path, dst: Path) -> SalvageReport:
         os.replace(tmp, dst)
     except NotMcapError as exc:
         raise SalvageError(str(exc)) from None
+    except OSError as exc:
+        if exc.filename == str(tmp):  # the user named dst; the temporary file beside it is ours
+            raise OSError(exc.errno, exc.strerror, str(dst)) from None
+        raise
     finally:
         if tmp.exists():
             tmp.unlink()
