@@ -410,3 +410,17 @@ def _walk_prefix(data: bytes) -> list[Rec]:
             break
         pos = rec.end
     return out
+
+
+def test_fswemu_salvage_names_what_it_cannot_read_or_write(tmp_path: Path) -> None:
+    from conftest import fswemu
+
+    r = fswemu("salvage", str(tmp_path / "gone.mcap"), str(tmp_path / "out.mcap"))
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert r.stderr.strip().splitlines()[-1] == f"fswemu salvage: {tmp_path / 'gone.mcap'}: No such file or directory"
+    src = tmp_path / "in.mcap"
+    src.write_bytes(MAGIC)  # readable; the output's directory is what is missing
+    dst = tmp_path / "missing" / "out.mcap"
+    r = fswemu("salvage", str(src), str(dst))
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines()[-1] == f"fswemu salvage: {dst}: No such file or directory"
