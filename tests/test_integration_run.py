@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import LATERAL, alive, fswemu, load_json, start_fswemu, stop, wait_for
+from conftest import LATERAL, REPO, alive, fswemu, load_json, start_fswemu, stop, wait_for
 
 from tools.runlog.reader import iter_messages, read_metadata, read_summary
 
@@ -233,3 +233,24 @@ def test_progress_on_a_terminal_only(tmp_path: Path) -> None:
     # Not a terminal (stderr is a pipe), no -q: no progress line at all.
     r = fswemu("run", str(LATERAL), "--out", str(tmp_path / "pipe"), "--duration", "5")
     assert r.returncode == 0 and "real time" not in r.stderr and r.stderr.strip() == ""
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["mc", str(REPO / "scenarios" / "launch_mc.toml"), "--runs", "1", "--out", "{bad}"],
+        ["robot-table", str(REPO / "scenarios" / "robot.toml"), "--out", "{bad}"],
+        ["export", "{run}", "--topic", "/fsw/frame", "{bad}/frames.csv"],
+        ["review", "{run}", "--html", "{bad}/review.html"],
+    ],
+)
+def test_an_output_path_that_cannot_be_written_is_one_line_naming_it(
+    tmp_path: Path, lateral_run: Path, command: list[str]
+) -> None:
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    bad = blocker / "x"
+    r = fswemu(*[a.format(bad=bad, run=lateral_run / "run.mcap") for a in command])
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    last = r.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"fswemu {command[0]}: {bad}") and last.endswith(": Not a directory")

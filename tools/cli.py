@@ -572,6 +572,12 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"fswemu {a.cmd}: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        if exc.filename is None:
+            raise  # not a file the user named: the system's or ours, and its traceback is the report
+        # An output directory that cannot be made, a file that cannot be read: which, and why, in one line
+        print(f"fswemu {a.cmd}: {exc.filename}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         return 130
 

@@ -79,7 +79,7 @@ def main_export(mcap: str, topic: str, out: str, fmt: str) -> int:
                 w.writeheader()
                 w.writerows(data)
     except OSError as exc:
-        print(f"fswemu export: {dst}: {exc}", file=sys.stderr)
+        print(f"fswemu export: {dst}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     print(f"{dst}: {len(data)} rows x {len(cols)} columns of {topic} ({fmt})", file=sys.stderr)
     return 0
