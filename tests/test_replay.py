@@ -119,6 +119,14 @@ def test_export_a_topic_as_csv_and_parquet(lateral_log: Path, tmp_path: Path) ->
     assert t.num_rows == n and t.column("beta").to_pylist()[5] == pytest.approx(float(table[5]["beta"]))
     r = fswemu("export", str(lateral_log), "--topic", "/plant/nothing", str(tmp_path / "x.csv"))
     assert r.returncode == 2 and "topics with messages" in r.stderr
+    # No flag: the suffix decides (a .parquet name used to get CSV text); --csv still wins
+    by_name = tmp_path / "by_name.parquet"
+    r = fswemu("export", str(lateral_log), "--topic", "/plant/aircraft/truth", str(by_name))
+    assert r.returncode == 0 and "(parquet)" in r.stderr
+    assert pq.read_table(by_name).num_rows == n
+    forced = tmp_path / "forced.parquet"
+    r = fswemu("export", str(lateral_log), "--topic", "/plant/aircraft/truth", "--csv", str(forced))
+    assert r.returncode == 0 and forced.read_text().startswith("log_time_ns,")
 
 
 def test_diff_two_runs_names_the_changed_key_and_the_signals(lateral_log: Path, tmp_path: Path) -> None:

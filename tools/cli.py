@@ -186,7 +186,9 @@ def _cmd_replay(a: argparse.Namespace) -> int:
 def _cmd_export(a: argparse.Namespace) -> int:
     from tools.export import main_export
 
-    return main_export(a.mcap, a.topic, a.out, "parquet" if a.parquet else "csv")
+    # Neither flag: the output's suffix says (a .parquet file of CSV text would surprise every reader)
+    parquet = a.parquet or (not a.csv and Path(a.out).suffix.lower() in (".parquet", ".pq"))
+    return main_export(a.mcap, a.topic, a.out, "parquet" if parquet else "csv")
 
 
 def _cmd_diff(a: argparse.Namespace) -> int:
@@ -441,8 +443,8 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("mcap", help="run.mcap")
     ex.add_argument("--topic", required=True, help="e.g. /plant/robot/truth, /fsw/timing, /can/ACCEL_CMD")
     fmt = ex.add_mutually_exclusive_group()
-    fmt.add_argument("--csv", action="store_true", help="CSV (the default)")
-    fmt.add_argument("--parquet", action="store_true", help="Parquet (pyarrow, zstd)")
+    fmt.add_argument("--csv", action="store_true", help="CSV (the default, except for an OUT ending .parquet or .pq)")
+    fmt.add_argument("--parquet", action="store_true", help="Parquet (pyarrow, zstd; the default for OUT.parquet)")
     ex.add_argument("out", help="output file")
     ex.set_defaults(fn=_cmd_export)
 
