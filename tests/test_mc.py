@@ -50,6 +50,7 @@ def campaign(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_cases_csv_has_the_named_columns_and_same_seeds_across_modes(campaign: Path) -> None:
     rows = rows_of(campaign / "cases.csv")
     assert len(rows) == 4
+    assert not (campaign / "cases.partial.csv").exists()  # kept only while flying, or when stopped
     for k in (*REQUIRED, *DISPERSED, "guidance", "case"):
         assert k in rows[0], k
     by_case: dict[str, list[dict[str, str]]] = {}
@@ -203,3 +204,27 @@ def test_workers_must_be_a_positive_count(tmp_path: Path, value: str, message: s
     r = fswemu("mc", str(MC), "--runs", "1", "--workers", value, "--out", str(tmp_path / "o"))
     assert r.returncode == 2
     assert f"argument --workers: {message}" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("workers", ["1", "2"])
+def test_a_stopped_campaign_keeps_the_rows_it_finished(tmp_path: Path, workers: str) -> None:
+    import os
+    import signal
+
+    from conftest import start_fswemu, stop, wait_for
+
+    out = tmp_path / "o"
+    partial = out / "cases.partial.csv"
+    proc = start_fswemu("mc", str(MC), "--runs", "20", "--guidance", "pa", "--workers", workers, "--out", str(out))
+    try:
+        wait_for(lambda: partial.exists() and len(partial.read_text().splitlines()) >= 3, 120, "two finished rows")
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C at the terminal: the whole group
+        _, err = proc.communicate(timeout=60)
+    finally:
+        stop(proc)
+    assert proc.returncode == 130
+    rows = list(csv.DictReader(partial.open()))
+    assert 2 <= len(rows) < 20 and {r["guidance"] for r in rows} == {"pa"}
+    assert all(r["apogee_km"] for r in rows)  # complete rows, not a torn last line
+    assert f"of 20 runs; their rows are in {partial}" in err
+    assert not (out / "cases.csv").exists()

@@ -450,6 +450,32 @@ def write_cases(path: Path, c: Campaign, rows: list[dict[str, Any]]) -> None:
             w.writerow([_cell(r.get(k)) for k in cols])
 
 
+PARTIAL_CSV = "cases.partial.csv"  # the rows of a campaign still flying (or stopped), in finishing order
+
+
+def _fly_keeping_rows(
+    partial: Path, c: Campaign, todo: list[Job], workers: int, executor: str | None, *, progress: bool
+) -> list[dict[str, Any]]:
+    """Fly the campaign, each row on disk as it comes in: a campaign stopped at 90 % (Ctrl-C, a case that
+    raised, a lost dask worker) keeps the 90 % in ``partial``, and says so."""
+    cols = columns(c)
+    rows: list[dict[str, Any]] = []
+    try:
+        with partial.open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(cols)
+            for r in run_jobs(todo, workers=workers, executor=executor, progress=progress):
+                rows.append(r)
+                w.writerow([_cell(r.get(k)) for k in cols])
+                fh.flush()
+    except BaseException:
+        print(
+            f"fswemu mc: stopped after {len(rows)} of {len(todo)} runs; their rows are in {partial}", file=sys.stderr
+        )
+        raise
+    return rows
+
+
 def read_cases(path: Path) -> list[dict[str, str]]:
     try:
         with path.open(newline="") as fh:
@@ -722,9 +748,10 @@ def main_mc(
                 f"on {where}",
                 file=sys.stderr,
             )
-        rows = _order(c, list(run_jobs(todo, workers=workers, executor=executor, progress=not quiet)))
+        rows = _order(c, _fly_keeping_rows(out / PARTIAL_CSV, c, todo, workers, executor, progress=not quiet))
         wall = time.perf_counter() - t0
         write_cases(out / "cases.csv", c, rows)
+        (out / PARTIAL_CSV).unlink()
         summary = summarise(c, rows, wall, workers, hostcpu.steal_pct(cpu0, hostcpu.snapshot()))
         target = _target_km(rows)
         summary["target_alt_km"] = target
