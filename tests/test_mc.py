@@ -228,3 +228,7 @@ def test_a_stopped_campaign_keeps_the_rows_it_finished(tmp_path: Path, workers: 
     assert all(r["apogee_km"] for r in rows)  # complete rows, not a torn last line
     assert f"of 20 runs; their rows are in {partial}" in err
     assert not (out / "cases.csv").exists()
+    if workers == "1":  # a kept row re-runs like any other (once is enough)
+        r = fswemu("mc", "--rerun", str(out), "--case", rows[0]["case"], timeout=120)
+        assert r.returncode == 0, r.stderr
+        assert "identical to cases.partial.csv, bit for bit" in r.stdout

@@ -666,11 +666,13 @@ def rerun(out: Path, case: int, mode: str | None) -> int:
             for d in manifest["dispersions"]
         ),
     )
-    recorded = [r for r in read_cases(out / "cases.csv") if int(r["case"]) == case]
+    # A campaign stopped before its end left only the rows it finished: those re-run as well
+    table = out / "cases.csv" if (out / "cases.csv").exists() or not (out / PARTIAL_CSV).exists() else out / PARTIAL_CSV
+    recorded = [r for r in read_cases(table) if int(r["case"]) == case]
     if mode is not None:
         recorded = [r for r in recorded if r["guidance"] == mode]
     if not recorded:
-        raise McError(f"{out}/cases.csv has no case {case}{f' in mode {mode}' if mode else ''}")
+        raise McError(f"{table} has no case {case}{f' in mode {mode}' if mode else ''}")
     values = draw(c, case)
     ok = True
     cols = columns(c)
@@ -683,7 +685,7 @@ def rerun(out: Path, case: int, mode: str | None) -> int:
         ok &= same
         print(
             f"case {case} ({m}): "
-            + ("identical to cases.csv, bit for bit" if same else f"DIFFERS in {', '.join(diffs)}")
+            + (f"identical to {table.name}, bit for bit" if same else f"DIFFERS in {', '.join(diffs)}")
             + f"; apogee {row['apogee_km']} km, perigee {row['perigee_km']} km, e {row['e']}"
         )
         for k in diffs:
