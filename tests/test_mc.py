@@ -215,6 +215,8 @@ def test_a_stopped_campaign_keeps_the_rows_it_finished(tmp_path: Path, workers: 
 
     out = tmp_path / "o"
     partial = out / "cases.partial.csv"
+    out.mkdir()
+    (out / "cases.csv").write_text("case,seed\n0,1\n")  # an earlier campaign's: it must not survive to mislead
     proc = start_fswemu("mc", str(MC), "--runs", "20", "--guidance", "pa", "--workers", workers, "--out", str(out))
     try:
         wait_for(lambda: partial.exists() and len(partial.read_text().splitlines()) >= 3, 120, "two finished rows")

@@ -733,6 +733,9 @@ def main_mc(
             print(f"fswemu mc: note: {scenario} disperses nothing ([mc.dispersions] is empty)", file=sys.stderr)
         out.mkdir(parents=True, exist_ok=True)
         (out / "campaign.json").write_text(json.dumps(c.manifest(), indent=2) + "\n")
+        if not error_budget_only:  # an earlier campaign's rows no longer match campaign.json (nor --rerun)
+            for stale in ("cases.csv", PARTIAL_CSV):
+                (out / stale).unlink(missing_ok=True)
         t0 = time.perf_counter()
         cpu0 = hostcpu.snapshot()
         if error_budget_only:
