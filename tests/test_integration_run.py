@@ -254,3 +254,22 @@ def test_an_output_path_that_cannot_be_written_is_one_line_naming_it(
     assert r.returncode == 2 and "Traceback" not in r.stderr
     last = r.stderr.strip().splitlines()[-1]
     assert last.startswith(f"fswemu {command[0]}: {bad}") and last.endswith(": Not a directory")
+
+
+def test_a_reader_that_stops_early_ends_the_command_quietly(lateral_run: Path) -> None:
+    import subprocess
+    import sys
+
+    # `fswemu budget RUN | head -1`: the pipe closes before the report is written
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tools.cli", "budget", str(lateral_run / "run.mcap")],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()
+    err = proc.stderr.read()
+    assert proc.wait(timeout=60) == 141  # 128 + SIGPIPE
+    assert "Traceback" not in err and "BrokenPipe" not in err

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -574,6 +575,9 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"fswemu {a.cmd}: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # `fswemu budget RUN | head`: the reader has all it wanted
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so the exit's flush cannot raise again
+        return 141  # 128 + SIGPIPE, what a shell expects of a pipeline's writer
     except OSError as exc:
         if exc.filename is None:
             raise  # not a file the user named: the system's or ours, and its traceback is the report
