@@ -218,9 +218,6 @@ def _cmd_salvage(a: argparse.Namespace) -> int:
     except SalvageError as exc:
         print(f"fswemu salvage: {exc}", file=sys.stderr)
         return 2
-    except OSError as exc:  # the input cannot be read or the output written: which, and why
-        print(f"fswemu salvage: {exc.filename or a.src}: {exc.strerror or exc}", file=sys.stderr)
-        return 2
     print(report)
     return 0
 
