@@ -230,6 +230,11 @@ def test_progress_on_a_terminal_only(tmp_path: Path) -> None:
     os.close(fd)
     assert os.waitstatus_to_exitcode(status) == 0
     assert b"x real time" in seen and b"/ 60.00 s" in seen
+    # the line ends on the run's own figures, not on the last update (up to 0.5 s old)
+    s = load_json(tmp_path / "tty" / "summary.json")
+    last = seen.replace(b"\r\n", b"\n").split(b"\r")[-1].decode()
+    assert f"sim    60.00 s done, {s['realtime_factor']:.1f}x real time: {s['frames']} minor frames" in last
+    assert f"log {tmp_path / 'tty' / 'run.mcap'}" in last
     # Not a terminal (stderr is a pipe), no -q: no progress line at all.
     r = fswemu("run", str(LATERAL), "--out", str(tmp_path / "pipe"), "--duration", "5")
     assert r.returncode == 0 and "real time" not in r.stderr and r.stderr.strip() == ""

@@ -303,7 +303,8 @@ class Runner:
             self._app_reports(summary, mcap_path)
             (opts.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         if self.progress:
-            sys.stderr.write("\n")
+            # the last progress update may be up to 0.5 s old: end the line on the run's real figures
+            sys.stderr.write(f"\r{_done_line(summary, mcap_path)}\n" if not failure else "\n")
         if failure:
             print(f"fswemu run: FAILED: {failure}", file=sys.stderr)
             print(
@@ -632,6 +633,19 @@ class Runner:
         if fsw_final.get("stopped_by_ground"):
             summary["stopped_by_ground"] = True
         return summary
+
+
+def _done_line(summary: dict[str, Any], mcap_path: Path) -> str:
+    """What a finished run ends its progress line with on a terminal (scripts read summary.json)."""
+    sim = float(summary.get("sim_time_s") or 0.0)
+    rtf = summary.get("realtime_factor")
+    task_overruns = sum(int(t.get("overruns", 0)) for t in summary.get("tasks", {}).values())
+    frame_overruns = int(summary.get("counters", {}).get("frame_overruns", 0))
+    pace = f"{rtf:.1f}x real time" if isinstance(rtf, (int, float)) else "real time n/a"
+    return (
+        f"  sim {sim:8.2f} s done, {pace}: {summary.get('frames', 0)} minor frames, "
+        f"{task_overruns} task overrun(s), {frame_overruns} frame overrun(s); log {mcap_path}   "
+    )
 
 
 def _read_with_timeout(fd: int, timeout: float) -> bytes:
