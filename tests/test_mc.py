@@ -158,8 +158,18 @@ def test_error_budget(tmp_path: Path) -> None:
     text = MC.read_text().split("[mc]")[0].replace('"../', f'"{REPO}/')
     scn.write_text(text + '[mc]\nguidance = ["pa+psg"]\n[mc.dispersions]\n"launch_vehicle.cd_factor" = 0.1\n')
     out = tmp_path / "eb"
-    r = fswemu("mc", str(scn), "--error-budget", "--out", str(out), "-q")
+    # a campaign first, in the same DIR: the error budget (another seed) must leave what its --rerun needs
+    r = fswemu("mc", str(scn), "--runs", "1", "--out", str(out), "-q")
     assert r.returncode == 0, r.stderr
+    manifest = (out / "campaign.json").read_text()
+    r = fswemu("mc", str(scn), "--error-budget", "--seed", "7", "--out", str(out), "-q")
+    assert r.returncode == 0, r.stderr
+    assert (out / "campaign.json").read_text() == manifest and (out / "cases.csv").exists()
+    assert not (out / "error_budget.partial.csv").exists()  # replaced by the finished table
+    eb = json.loads((out / "error_budget.json").read_text())
+    assert eb["campaign"]["seed"] == 7 and [x["source"] for x in eb["rows"]] == ["cd_factor", "cd_factor"]
+    r = fswemu("mc", "--rerun", str(out), "--case", "0")
+    assert r.returncode == 0 and "identical to cases.csv, bit for bit" in r.stdout, r.stdout + r.stderr
     rows = rows_of(out / "error_budget.csv")
     assert [(x["source"], x["sign"], x["guidance"]) for x in rows] == [
         ("cd_factor", "+3sigma", "pa+psg"),
@@ -234,3 +244,25 @@ def test_a_stopped_campaign_keeps_the_rows_it_finished(tmp_path: Path, workers: 
         r = fswemu("mc", "--rerun", str(out), "--case", rows[0]["case"], timeout=120)
         assert r.returncode == 0, r.stderr
         assert "identical to cases.partial.csv, bit for bit" in r.stdout
+
+
+def test_a_stopped_error_budget_keeps_the_cases_it_flew(tmp_path: Path) -> None:
+    import os
+    import signal
+
+    from conftest import start_fswemu, stop, wait_for
+
+    out = tmp_path / "o"
+    partial = out / "error_budget.partial.csv"
+    proc = start_fswemu("mc", str(MC), "--error-budget", "--workers", "1", "--out", str(out))
+    try:
+        wait_for(lambda: partial.exists() and len(partial.read_text().splitlines()) >= 3, 120, "two flown cases")
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        stop(proc)
+    assert proc.returncode == 130
+    rows = list(csv.DictReader(partial.open()))
+    assert len(rows) >= 2 and rows[0]["tag"] == "nominal" and all(r["apogee_km"] for r in rows)
+    assert f"runs; their rows are in {partial}" in err
+    assert not (out / "error_budget.csv").exists() and not (out / "campaign.json").exists()

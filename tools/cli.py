@@ -365,8 +365,9 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Fly N dispersed cases of SCENARIO in each guidance mode (same seeds across modes) through "
         "the in-process transport, on local workers or a dask cluster. Writes DIR/cases.csv, DIR/summary.json, "
-        "DIR/dispersion.png (and with --error-budget DIR/error_budget.csv and .png). Rows are kept in "
-        "DIR/cases.partial.csv as they finish, so a campaign stopped early keeps what it flew.",
+        "DIR/dispersion.png (with --error-budget instead DIR/error_budget.csv, .png and .json, and the campaign's "
+        "files left as they were). Rows are kept in DIR/cases.partial.csv (error_budget.partial.csv) as they "
+        "finish, so a campaign stopped early keeps what it flew.",
         epilog="examples:\n"
         "  fswemu mc scenarios/launch_mc.toml --runs 200 --out runs/mc\n"
         "  fswemu mc scenarios/launch_mc.toml --runs 50 --guidance pa+psg --workers 2 --out runs/mc_psg\n"

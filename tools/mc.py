@@ -454,11 +454,18 @@ PARTIAL_CSV = "cases.partial.csv"  # the rows of a campaign still flying (or sto
 
 
 def _fly_keeping_rows(
-    partial: Path, c: Campaign, todo: list[Job], workers: int, executor: str | None, *, progress: bool
+    partial: Path,
+    c: Campaign,
+    todo: list[Job],
+    workers: int,
+    executor: str | None,
+    *,
+    progress: bool,
+    cols: list[str] | None = None,
 ) -> list[dict[str, Any]]:
     """Fly the campaign, each row on disk as it comes in: a campaign stopped at 90 % (Ctrl-C, a case that
     raised, a lost dask worker) keeps the 90 % in ``partial``, and says so."""
-    cols = columns(c)
+    cols = cols or columns(c)
     rows: list[dict[str, Any]] = []
     try:
         with partial.open("w", newline="") as fh:
@@ -562,8 +569,13 @@ def budget_jobs(c: Campaign) -> list[Job]:
     return out
 
 
+BUDGET_PARTIAL_CSV = "error_budget.partial.csv"  # the error budget's flown cases while it flies (or stopped)
+
+
 def error_budget(c: Campaign, out: Path, *, workers: int, executor: str | None, progress: bool) -> dict[str, Any]:
-    rows = list(run_jobs(budget_jobs(c), workers=workers, executor=executor, progress=progress))
+    partial = out / BUDGET_PARTIAL_CSV
+    todo = budget_jobs(c)
+    rows = _fly_keeping_rows(partial, c, todo, workers, executor, progress=progress, cols=["tag", *columns(c)])
     nominal = {r["guidance"]: r for r in rows if r["tag"] == "nominal"}
     table = []
     for r in rows:
@@ -599,7 +611,12 @@ def error_budget(c: Campaign, out: Path, *, workers: int, executor: str | None, 
         for t in table:
             w.writerow([_cell(t[k]) for k in cols])
     plot_budget(out / "error_budget.png", c, table)
-    return {"nominal": {m: {k: nominal[m][k] for k in ELEMENTS} for m in nominal}, "rows": table}
+    partial.unlink()
+    result = {"nominal": {m: {k: nominal[m][k] for k in ELEMENTS} for m in nominal}, "rows": table}
+    # its own manifest: campaign.json is a campaign's (what --rerun of its cases.csv needs), which an error
+    # budget flown into the same DIR, with other --set values or seed, must not replace
+    (out / "error_budget.json").write_text(json.dumps({"campaign": c.manifest(), **result}, indent=2) + "\n")
+    return result
 
 
 def _diff(a: Any, b: Any) -> float | None:
@@ -732,8 +749,8 @@ def main_mc(
         if not c.dispersions and not error_budget_only:
             print(f"fswemu mc: note: {scenario} disperses nothing ([mc.dispersions] is empty)", file=sys.stderr)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "campaign.json").write_text(json.dumps(c.manifest(), indent=2) + "\n")
         if not error_budget_only:  # an earlier campaign's rows no longer match campaign.json (nor --rerun)
+            (out / "campaign.json").write_text(json.dumps(c.manifest(), indent=2) + "\n")
             for stale in ("cases.csv", PARTIAL_CSV):
                 (out / stale).unlink(missing_ok=True)
         t0 = time.perf_counter()
@@ -742,7 +759,10 @@ def main_mc(
             if not c.dispersions:
                 raise McError(f"{scenario}: --error-budget needs [mc.dispersions]")
             eb = error_budget(c, out, workers=workers, executor=executor, progress=not quiet)
-            print(f"wrote {out / 'error_budget.csv'} and {out / 'error_budget.png'} ({time.perf_counter() - t0:.0f} s)")
+            print(
+                f"wrote {out / 'error_budget.csv'}, {out / 'error_budget.png'} and {out / 'error_budget.json'} "
+                f"({time.perf_counter() - t0:.0f} s)"
+            )
             _print_budget(eb["rows"])
             return 0
         todo = jobs(c)
