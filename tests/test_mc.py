@@ -254,6 +254,8 @@ def test_a_stopped_error_budget_keeps_the_cases_it_flew(tmp_path: Path) -> None:
 
     out = tmp_path / "o"
     partial = out / "error_budget.partial.csv"
+    out.mkdir()
+    (out / "error_budget.csv").write_text("source,sign\n")  # an earlier budget's: it must not survive to mislead
     proc = start_fswemu("mc", str(MC), "--error-budget", "--workers", "1", "--out", str(out))
     try:
         wait_for(lambda: partial.exists() and len(partial.read_text().splitlines()) >= 3, 120, "two flown cases")

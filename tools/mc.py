@@ -574,6 +574,8 @@ BUDGET_PARTIAL_CSV = "error_budget.partial.csv"  # the error budget's flown case
 
 def error_budget(c: Campaign, out: Path, *, workers: int, executor: str | None, progress: bool) -> dict[str, Any]:
     partial = out / BUDGET_PARTIAL_CSV
+    for stale in ("error_budget.csv", "error_budget.png", "error_budget.json"):  # an earlier budget's
+        (out / stale).unlink(missing_ok=True)
     todo = budget_jobs(c)
     rows = _fly_keeping_rows(partial, c, todo, workers, executor, progress=progress, cols=["tag", *columns(c)])
     nominal = {r["guidance"]: r for r in rows if r["tag"] == "nominal"}
