@@ -150,6 +150,7 @@ class Plant:
         self.logging_ns = 0
         self.bad_frames = 0
         self.ticks_run = self.n_ticks  # fewer when a model finishes early (SYNC carries 'last')
+        self.tick_now = 0  # the tick the loop is at: where a run that stops on an error ends in time
         self._held: dict[int, tuple[float, ...]] = {}  # actuator values in force, per message
         self._tel = TelemetryLink(None)
         self._pending: list[tuple[int, int, tuple[float, ...]]] = []
@@ -382,6 +383,7 @@ class Plant:
         send = node.send_frames
         k = 0
         while k < self.ticks_run:
+            self.tick_now = k
             send(self.begin_tick(k))
             while not self.tick_complete(k):
                 pkt = recv()
@@ -415,6 +417,7 @@ class Plant:
         sock.setblocking(False)
         next_flush = self.flush_ns
         for k in range(self.n_ticks):
+            self.tick_now = k
             rtclock.sleep_until(epoch_ns + k * tick, 20_000)
             last = k + 1 >= self.n_ticks or any(
                 m.finished(k * tick, x) for m, x in zip(self.models, self.states, strict=True)
@@ -524,6 +527,8 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:  # Ctrl-C reaches the whole process group: stop, but keep the records
         err = "interrupted"
     wall = time.perf_counter() - t_start
+    if err:  # stopped at tick k (its SYNC sent, state at t_k): the log must not say it flew to the end
+        plant.ticks_run = min(plant.ticks_run, plant.tick_now)
     t_end = plant.t_end_ns
     results = {m.name: m.results(t_end, x) for m, x in zip(plant.models, plant.states, strict=True)}
     if any(results.values()):

@@ -138,6 +138,18 @@ def test_sigkill_of_the_flight_software_stops_everything_and_keeps_the_log(tmp_p
     assert s["status"] == "failed" and "SIGKILL" in s["error"]
     r = fswemu("info", str(out / "run.mcap"))
     assert r.returncode == 0
+    assert f"the run FAILED: {s['error']}" in r.stdout
+    # the log ends where the run did, not at the configured 3600 s (the plant's end is stamped when it stopped)
+    info = json.loads(fswemu("info", str(out / "run.mcap"), "--json").stdout)
+    assert info["run_status"] == "failed" and info["duration_s"] < 3000
+    ends = [(t, json.loads(d)) for _topic, t, d in iter_messages(out / "run.mcap", ["/plant/events"])]
+    assert [e["name"] for _t, e in ends][-1] == "plant_end" and 0 < ends[-1][0] < 3000 * 10**9
+    # a replay compares what the flight software did before it died: the tick the plant had already sent
+    # when it was killed was never answered, and is not a divergence
+    r = fswemu("replay", str(out / "run.mcap"), "--json", timeout=300)
+    rep = json.loads(r.stdout)
+    assert r.returncode == 0 and rep["bit_exact"] and rep["run_failed"], rep["first_divergence"]
+    assert rep["frames_compared"] == rep["recorded_frames"] > 300
 
 
 @pytest.mark.parametrize(

@@ -321,3 +321,27 @@ def test_every_log_reader_names_a_file_that_is_not_mcap_once_in_one_line(tmp_pat
     last = err.splitlines()[-1]  # (a stale compiled build adds a line of its own before it)
     assert "Traceback" not in err and err.count(str(junk)) == 1
     assert last.startswith(f"fswemu {command[0]}: ") and "not an MCAP file (starts with b'# not a '" in last
+
+
+def test_replay_flies_the_recorded_files_not_todays(tmp_path: Path) -> None:
+    import shutil
+
+    # a project of its own: scenario, schedules and gains side by side, as a user's checkout would have them
+    proj = tmp_path / "proj"
+    for d in ("scenarios", "schedules", "gains"):
+        shutil.copytree(REPO / d, proj / d)
+    mcap = _run(tmp_path, proj / "scenarios" / "lateral.toml", "--duration", "3")
+    gains = proj / "gains" / "lateral_rho_0.json"
+    tuned = json.loads(gains.read_text())
+    tuned["G"] = [[1.5 * g for g in row] for row in tuned["G"]]
+    gains.write_text(json.dumps(tuned))  # the gains tuned after the run
+    rc, rep = _replay(mcap)
+    assert rc == 0 and rep["bit_exact"], rep["first_divergence"]
+    # a --set that re-chooses the gains takes them from the disk: today's file, a what-if
+    rc, rep = _replay(mcap, "--set", "lateral_law.design=0.0")
+    assert rc == 1 and set(rep["differing_frames"]) == {"ACCEL_CMD"}
+    shutil.rmtree(proj)  # the project moved away: the log still holds everything the flight software read
+    rc, rep = _replay(mcap)
+    assert rc == 0 and rep["bit_exact"], rep["first_divergence"]
+    r = fswemu("replay", str(mcap), "--set", "lateral_law.design=0.05")
+    assert r.returncode == 2 and "lateral_rho_0.05.json: gains file not found" in r.stderr

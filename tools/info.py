@@ -129,12 +129,17 @@ def info(path: Path, *, as_json: bool = False) -> int:
     st, meta = stats_from_log(path)
     timing = st.summary()
     run = meta.get("run", {})
+    ended = meta.get("summary", {})  # the runner's summary.json, when it closed the log
+    error = ended.get("error")
     out: dict[str, Any] = {
         "file": str(path),
         "complete": summ.complete,
+        # how the run ended: "ok", "failed" (error says why), or null (a crashed log, a replay's log)
+        "run_status": ended.get("status"),
+        "run_error": None if error in (None, "null") else error,
         "scenario": run.get("scenario"),
         "mode": run.get("mode"),
-        "seed": run.get("seed"),
+        "seed": _int_or_none(run.get("seed")),  # an MCAP metadata value is a string; summary.json's is a number
         "git_revision": run.get("git_revision"),
         "duration_s": (summ.end_time - summ.start_time) / 1e9
         if summ.end_time is not None and summ.start_time is not None
@@ -166,6 +171,8 @@ def info(path: Path, *, as_json: bool = False) -> int:
         print(json.dumps(out, indent=2))
         return 0
     print(f"{path}: {'complete' if summ.complete else 'UNFINISHED (crashed run; fswemu salvage can rebuild it)'}")
+    if out["run_status"] == "failed":
+        print(f"  the run FAILED: {out['run_error']}")
     print(f"  scenario {out['scenario']}  mode {out['mode']}  seed {out['seed']}  revision {out['git_revision']}")
     print(f"  {out['messages']} messages over {out['duration_s']:.3f} s of simulation time")
     print("  topics:")
@@ -202,3 +209,10 @@ def info(path: Path, *, as_json: bool = False) -> int:
             print(f"  robot (residual vibration from {robot['settle_s']} s after each segment's motion):")
             print("    " + table_text([robot]).replace("\n", "\n    "))
     return 0
+
+
+def _int_or_none(v: Any) -> int | None:
+    try:
+        return int(v)
+    except (TypeError, ValueError):
+        return None

@@ -44,6 +44,7 @@ from bus.wire import (
     PKT_FRAMES,
     PLANT_NODE_ID,
 )
+from tools.flightfiles import attach_flight_files, from_recording, touched_sections
 from tools.runlog.reader import iter_topic_data, log_error_text, read_attachments, read_summary
 
 
@@ -76,6 +77,12 @@ class Recorded:
     exec_ns: dict[str, list[int]] = field(default_factory=dict)
     # ground commands (MAVLink) as the flight software applied them: /fsw/uplink, re-applied at the same frames
     uplink: list[dict[str, Any]] = field(default_factory=list)
+    # the log's attachments (the files the flight software was built from), and the sections whose files a
+    # --set re-chose (those come from the disk)
+    attachments: dict[str, bytes] = field(default_factory=dict)
+    files_from_disk: set[str] = field(default_factory=set)
+    # the recorded run ended on a failure (a process died): its flight software stopped before the end
+    failed: bool = False
 
     @property
     def realtime(self) -> bool:
@@ -124,7 +131,14 @@ def _load_recorded(path: Path, sets: Sequence[str]) -> Recorded:
     finally:
         Path(dbc).unlink(missing_ok=True)
     # A run that ended wrote its summary; a crashed (or salvaged) log did not, and ends mid-run.
-    rec = Recorded(resolved, cat, complete=summ.complete and "summary" in summ.metadata)
+    rec = Recorded(
+        resolved,
+        cat,
+        complete=summ.complete and "summary" in summ.metadata,
+        attachments=atts,
+        files_from_disk=touched_sections(sets),
+        failed=summ.metadata.get("summary", {}).get("status") == "failed",
+    )
     raw = [data for _topic, _t, data in iter_topic_data(path, ["/can/frames"])]
     # one JSON array for all of them: msgspec's decoder, without a call per message (a 120 s lateral log has 84k)
     for m in msgspec.json.decode(b"[" + b",".join(raw) + b"]"):
@@ -274,10 +288,16 @@ def replay(
     from flight_sw.executive.executive import Executive
     from flight_sw.executive.timesource import LockstepBarrier, expected_inputs
 
-    try:
-        fsw = build_flight_software(rec.resolved, rec.catalogue)
-    except (ConfigError, ValueError) as exc:
-        raise ReplayError(str(exc)) from None
+    with tempfile.TemporaryDirectory(prefix="fswemu-replay-") as tmp:
+        # what flew, from the log: not what is on disk today (a gains file tuned since, a project moved)
+        try:
+            fsw = build_flight_software(
+                from_recording(rec.resolved, rec.attachments, rec.files_from_disk, Path(tmp)), rec.catalogue
+            )
+        except (ConfigError, ValueError) as exc:
+            raise ReplayError(str(exc)) from None
+        files: list[tuple[str, bytes, str]] = []
+        attach_flight_files(lambda name, data, media: files.append((name, data, media)), fsw)
     sent: list[tuple[int, int, int, int, bytes]] = []
     holder: list[Executive] = []
     bus = (
@@ -322,8 +342,9 @@ def replay(
     if logger is not None:
         tel.put(pack_json(REC_HELLO, 0, {**fsw.hello(ex.task_names, rec.resolved["run"]["mode"]), "replay": True}))
         logger.attach("scenario.resolved.json", json.dumps(rec.resolved, indent=1).encode(), "application/json")
-        logger.attach("schedule.toml", fsw.schedule.text.encode(), "application/toml")
         logger.attach("catalogue.dbc", rec.catalogue.text, "text/plain")
+        for name, data, media in files:  # what this replay flew: its log replays the same way
+            logger.attach(name, data, media)
     if rec.realtime:
         _replay_realtime(rec, ex, bus)
         ex.finish(ex.next_frame * ex.period_ns)
@@ -388,9 +409,10 @@ def compare(rec: Recorded, sent: list[tuple[int, int, int, int, bytes]]) -> dict
     by_key = {(m.frame_id, m.is_extended): m for m in cat.messages}
     fsw_frames = rec.fsw
     beyond = 0
-    if not rec.complete:
-        # The log ends mid-run, possibly inside a tick: compare the ticks it holds completely, up to the last
-        # recorded FRAME_DONE; what the replay sends later was never recorded.
+    if not rec.complete or rec.failed:
+        # The log ends mid-run, possibly inside a tick, or the run's flight software died (the plant had sent
+        # the next tick already): compare the ticks it holds completely, up to the last recorded FRAME_DONE;
+        # what the replay sends later was never recorded.
         horizon = max((f.tq_ns for f in fsw_frames if f.message == "FRAME_DONE"), default=-1)
         beyond = sum(1 for s in sent if s[1] > horizon)
         sent = [s for s in sent if s[1] <= horizon]
@@ -431,6 +453,7 @@ def compare(rec: Recorded, sent: list[tuple[int, int, int, int, bytes]]) -> dict
         "recorded_frames": len(fsw_frames),
         "replayed_frames": len(sent),
         "log_complete": rec.complete,
+        "run_failed": rec.failed,
         "replayed_beyond_log_end": beyond,
         "mode": rec.resolved["run"]["mode"],
         "compared": "bytes" if realtime else "bytes and queue times",
@@ -470,10 +493,17 @@ def _divergence(
 
 
 def _text(rep: dict[str, Any], path: str) -> str:
+    cut = ""
+    if not rep["log_complete"] or rep["run_failed"]:
+        why = "the log ends mid-run" if not rep["log_complete"] else "the recorded run failed"
+        cut = (
+            f"\n  {why}: compared up to its last recorded minor frame; "
+            f"{rep['replayed_beyond_log_end']} replayed frame(s) after it not compared"
+        )
     if rep["bit_exact"]:
         return (
             f"{path}: replay bit-exact: {rep['frames_compared']} flight-software frames compared "
-            f"({rep['recorded_frames']} recorded, {rep['replayed_frames']} replayed)"
+            f"({rep['recorded_frames']} recorded, {rep['replayed_frames']} replayed)" + cut
         )
     d = rep["first_divergence"]
     lines = [
@@ -484,7 +514,7 @@ def _text(rep: dict[str, Any], path: str) -> str:
     ]
     for name, n in sorted(rep["differing_frames"].items(), key=lambda kv: -kv[1]):
         lines.append(f"  {name:<16} {n} differing")
-    return "\n".join(lines)
+    return "\n".join(lines) + cut
 
 
 def main_replay(mcap: str, sets: Sequence[str], out: str | None, as_json: bool) -> int:

@@ -39,6 +39,7 @@ from bus.telemetry import RecordReader
 from bus.wire import PKT_CONTROL, PKT_FRAMES, PKT_NODE, unpack_json
 from flight_sw.config import build_flight_software
 from sim_plant.process import Plant
+from tools.flightfiles import attach_flight_files
 from tools.logsink import RunLogger
 from tools.scenario import Scenario, load_scenario
 
@@ -350,15 +351,8 @@ class Runner:
         )
         logger.attach("scenario.toml", self.scn.text.encode(), "application/toml")
         logger.attach("scenario.resolved.json", json.dumps(r, indent=1).encode(), "application/json")
-        logger.attach("schedule.toml", self.fsw.schedule.text.encode(), "application/toml")
         logger.attach("catalogue.dbc", self.catalogue.text, "text/plain")
-        for name, task in self.fsw.tasks.items():
-            gains = getattr(task, "gains", None)
-            if gains is not None:
-                logger.attach(f"{name}.gains.json", Path(gains.path).read_bytes(), "application/json")
-            mission = getattr(task, "m", None)  # guidance: the onboard mission data that flew
-            if mission is not None and hasattr(mission, "path"):
-                logger.attach(f"{name}.mission.toml", Path(mission.path).read_bytes(), "application/toml")
+        attach_flight_files(logger.attach, self.fsw)  # the schedule, gains and missions: what a replay flies
 
     def _write_run_json(self, channel: str, started_utc: str) -> None:
         r = self.scn.resolved

@@ -57,7 +57,15 @@ class AttitudeRefTask(Task):
         )
     )
 
-    def __init__(self, alpha3_0: float, program: list[tuple[float, float]], azimuth: float, tilt: float) -> None:
+    def __init__(
+        self,
+        alpha3_0: float,
+        program: list[tuple[float, float]],
+        azimuth: float,
+        tilt: float,
+        mission_path: Path | None = None,
+    ) -> None:
+        self.mission_path = mission_path  # the mission file alpha3_0 and the program came from (the log attaches it)
         self.alpha3 = alpha3_0
         self.program = program
         self.h, self.v = plane_axes(azimuth, tilt)
@@ -77,6 +85,7 @@ class AttitudeRefTask(Task):
                 list(mission.program),
                 mission.plane_azimuth + math.radians(cfg["plane_azimuth_deg"]),
                 math.radians(cfg["plane_tilt_deg"]),
+                base / cfg["mission"],
             )
         prog = []
         last = -math.inf

@@ -55,8 +55,10 @@ class LateralLawTask(Task):
         max_age_ms: float,
         feedthrough: str,
         gain_sets: Sequence[GainSet] = (),
+        gains_dir: Path | None = None,
     ) -> None:
         self.gains = gains
+        self.gains_dir = gains_dir  # where gain_sets came from (the log attaches them, replay restores them)
         # What the ground may switch to (LAT_GAINSET): the gains files of gains_dir, by name, and the one flown.
         self.gain_sets = list(gain_sets) or [gains]
         same = [i for i, g in enumerate(self.gain_sets) if g.path.resolve() == gains.path.resolve()]
@@ -101,6 +103,7 @@ class LateralLawTask(Task):
             cfg["max_age_ms"],
             cfg["feedthrough"],
             _gain_choices(base / cfg["gains_dir"], cfg["feedthrough"]),
+            base / cfg["gains_dir"],
         )
 
     def describe(self) -> dict[str, object]:
