@@ -154,3 +154,110 @@ def test_summary_reports_the_emulation(tmp_path: Path) -> None:
     assert run.budget["emulated"] and run.budget["clock"] == "target"
     # the table's robot_joint cost (60 µs) x 5
     assert run.task("robot_joint")["target_us"]["max"] == pytest.approx(300.0)
+
+
+# -- the verdict reads the log, and a crashed or failed run does not pass -------------------------------
+
+
+def _lateral_budget(tmp_path: Path, scenario: Path, *sets: str) -> tuple[Path, dict[str, object]]:
+    out = tmp_path / "run"
+    args = [a for s in sets for a in ("--set", s)]
+    r = fswemu("run", str(scenario), "--out", str(out), "--duration", "2", "-q", *args, timeout=120)
+    assert r.returncode in (0, 1), r.stderr
+    return out / "run.mcap", load_json_of(out / "summary.json")
+
+
+def load_json_of(p: Path) -> dict[str, object]:
+    return json.loads(p.read_text())
+
+
+def _budget(mcap: Path, *args: str) -> tuple[int, dict[str, object]]:
+    r = fswemu("budget", str(mcap), "--json", *args, timeout=120)
+    assert r.returncode in (0, 1), r.stderr
+    return r.returncode, json.loads(r.stdout)
+
+
+def test_the_message_analysis_uses_the_logged_schedule_not_the_disk(tmp_path: Path) -> None:
+    import shutil
+
+    proj = tmp_path / "proj"
+    for d in ("scenarios", "schedules", "gains"):
+        shutil.copytree(REPO / d, proj / d)
+    mcap, _ = _lateral_budget(tmp_path, proj / "scenarios" / "lateral.toml")
+    rc, before = _budget(mcap)
+    shutil.rmtree(proj)  # the project moved on: the log holds the schedule, gains and catalogue
+    rc2, after = _budget(mcap)
+    assert rc == rc2 == 0 and after["message_analysis_error"] is None
+    wcrt = {n: m["wcrt_us"] for n, m in after["messages"].items()}  # type: ignore[attr-defined]
+    assert wcrt == {n: m["wcrt_us"] for n, m in before["messages"].items()}  # type: ignore[attr-defined]
+    assert all(v is not None for v in wcrt.values()) and len(wcrt) >= 5
+
+
+def test_a_crashed_or_failed_run_fails_the_verdict(tmp_path: Path) -> None:
+    mcap, s = _lateral_budget(tmp_path, REPO / "scenarios" / "lateral.toml", 'inject=[{kind="plant_crash", at_s=1.0}]')
+    assert s["status"] == "failed"
+    rc, rep = _budget(mcap)
+    failed = [(v["kind"], v["name"], v["limit"]) for v in rep["verdicts"] if not v["passed"]]  # type: ignore[attr-defined]
+    assert rc == 1 and failed == [("run", "status", "ok")]
+    cut = tmp_path / "cut.mcap"
+    data = mcap.read_bytes()
+    cut.write_bytes(data[: len(data) * 6 // 10])  # the runner itself died: no summary, no footer
+    r = fswemu("budget", str(cut), timeout=120)
+    assert r.returncode == 1 and "UNFINISHED log" in r.stdout
+    assert "run log: the log is unfinished (the run crashed)" in r.stdout
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("tasks = 5\n", "tasks = 5 must be a table"),
+        ('messages = "x"\n', "messages = 'x' must be a table"),
+        ("[frame]\nlate_us = -3\n", "[frame] late_us = -3 must be a non-negative number"),
+        ("[frame]\njitter = 1\n", "the limits are utilisation_pct and late_us"),
+    ],
+)
+def test_a_malformed_limits_file_is_bad_input(tmp_path: Path, text: str, message: str) -> None:
+    p = tmp_path / "l.toml"
+    p.write_text(text)
+    with pytest.raises(BudgetError) as exc:
+        load_limits(p, {"x"}, {"SYNC"})
+    assert message in str(exc.value) and "l.toml" in str(exc.value)
+
+
+def test_rate_group_slips_count_every_phase_and_realtime_jitter_is_no_slip() -> None:
+    import numpy as np
+
+    from tools.budget import RunData, TaskData, _rate_groups, late_tolerance_us
+
+    # a 1 Hz group of two tasks at different slots of a 2 ms minor frame (guidance at 2, housekeeping at 3)
+    tasks = {"g": TaskData(releases=[2, 502, 1002]), "h": TaskData(releases=[3, 503, 1003])}
+    frames = np.arange(1500)
+    skipped = np.isin(frames, [502, 503, 777])
+    lateness = np.full(1500, 3.0)  # a realtime host wakes every frame a few µs late
+    lateness[1002] = 900.0  # and one frame truly late
+    run = RunData(
+        path=Path("x.mcap"),
+        meta={"fsw": {"task_periods_ns": json.dumps({"g": 10**9, "h": 10**9})}},
+        schedule={},
+        resolved=None,
+        period_us=2000.0,
+        slots=500,
+        cost_model="ideal",
+        cpu_scale=1.0,
+        overrun_clock="wall",
+        tasks=tasks,
+        frame=frames,
+        util_wall=np.zeros(1500),
+        util_cpu=np.zeros(1500),
+        util_target=np.zeros(1500),
+        lateness_us=lateness,
+        skipped=skipped,
+        bus={},
+        complete=True,
+        mode="realtime",
+    )
+    tol = late_tolerance_us(run, {})
+    assert tol == 200.0  # 10 % of the minor frame
+    g = _rate_groups(run, tol)["1 Hz"]
+    assert g["skipped_releases"] == 2 and g["late_releases"] == 1 and g["slips"] == 3
+    assert _rate_groups(run, late_tolerance_us(run, {"frame": {"late_us": 1.0}}))["1 Hz"]["late_releases"] == 4  # 6 releases, 2 of them skipped

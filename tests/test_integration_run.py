@@ -152,6 +152,24 @@ def test_sigkill_of_the_flight_software_stops_everything_and_keeps_the_log(tmp_p
     assert rep["frames_compared"] == rep["recorded_frames"] > 300
 
 
+def test_sigterm_of_the_runner_closes_the_log_and_writes_the_summary(tmp_path: Path) -> None:
+    # `timeout`, a CI job cancelled: the runner alone gets SIGTERM, and must end the run as on Ctrl-C
+    out = tmp_path / "term"
+    proc = start_fswemu("run", str(LATERAL), "--out", str(out), "--duration", "3600", "-q")
+    try:
+        run = wait_for(lambda: (out / "run.json").exists() and load_json(out / "run.json"), 20, "run.json")
+        wait_for(lambda: (out / "run.mcap").stat().st_size > 200_000, 30, "the run to make progress")
+        os.kill(proc.pid, signal.SIGTERM)
+        _out, err = proc.communicate(timeout=30)
+    finally:
+        stop(proc)
+    assert proc.returncode == 128 + signal.SIGTERM and "terminated by SIGTERM" in err
+    s = load_json(out / "summary.json")
+    assert s["status"] == "failed" and s["error"] == "terminated by SIGTERM" and 0 < s["sim_time_s"] < 3600
+    assert read_summary(out / "run.mcap").complete
+    assert not any(alive(p) for p in run["pids"].values() if p)
+
+
 @pytest.mark.parametrize(
     ("args", "expect"),
     [

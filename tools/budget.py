@@ -21,11 +21,13 @@ clock (thread CPU in lockstep, wall in realtime). Every limit is a verdict; LIMI
     latency_us = 500
     [frame]
     utilisation_pct = 80
+    late_us = 50              # a frame starting later than this is late (default: 0 lockstep, 10 % realtime)
 
 Defaults, from the schedule: on an emulated onboard computer (deterministic times) every task ``max_us`` =
 its budget and ``overruns`` = 0, and the frame's maximum utilisation <= the schedule's ``max_utilisation_pct``
 (100); measured on this host, which is no real-time machine, the p99 instead of the maximum (the maximum and
 the overruns are reported; a limits file can demand them). Every message ``latency_us`` <= its analysed WCRT.
+And the run itself: the log complete (a crashed run's is not) and the run not failed (a process died).
 Exit 0 when every verdict passes, 1 otherwise, 2 on bad input.
 """
 
@@ -87,6 +89,10 @@ class RunData:
     skipped: np.ndarray  # bool
     bus: dict[str, Any]  # summary.json's "bus" (hub-measured), or {}
     complete: bool
+    attachments: dict[str, bytes] = field(default_factory=dict)
+    run_status: str | None = None  # "ok", "failed", or None (a crashed log, a replay's log)
+    run_error: str | None = None
+    mode: str = "lockstep"
 
     @property
     def clock(self) -> str:
@@ -182,6 +188,10 @@ def load_run(path: Path) -> RunData:
         skipped=fa[:, 5].astype(bool),
         bus=bus,
         complete=summ.complete,
+        attachments=atts,
+        run_status=_meta(meta, "summary", "status", None),
+        run_error=_meta(meta, "summary", "error", None),
+        mode=str((resolved or {}).get("run", {}).get("mode") or _meta(meta, "run", "mode", "lockstep")),
     )
 
 
@@ -197,13 +207,23 @@ def _stats(v: np.ndarray) -> dict[str, float | None]:
     }
 
 
-def _rate_groups(run: RunData) -> dict[str, dict[str, Any]]:
+def late_tolerance_us(run: RunData, limits: dict[str, Any]) -> float:
+    """How late a minor frame may start before it counts as late (a slip of what it releases).
+
+    Lockstep: 0, the lateness is simulated and exact. Realtime: the host wakes every frame a few µs late,
+    which is no slip: 10 % of the minor frame by default ([frame] late_us in a limits file)."""
+    if "late_us" in limits.get("frame", {}):
+        return float(limits["frame"]["late_us"])
+    return 0.0 if run.mode != "realtime" else 0.1 * run.period_us
+
+
+def _rate_groups(run: RunData, tolerance_us: float = 0.0) -> dict[str, dict[str, Any]]:
     """Slips per rate group: releases of the group's tasks in frames that started late or were skipped."""
     periods = _meta(run.meta, "fsw", "task_periods_ns", {}) or {}
     groups: dict[int, list[str]] = {}
     for task, p in periods.items():
         groups.setdefault(int(p), []).append(task)
-    late = run.frame[(run.lateness_us > 0) & ~run.skipped]
+    late = run.frame[(run.lateness_us > tolerance_us) & ~run.skipped]
     skipped = run.frame[run.skipped]
     out = {}
     for p, names in sorted(groups.items()):
@@ -215,7 +235,10 @@ def _rate_groups(run: RunData) -> dict[str, dict[str, Any]]:
                 rel.update(td.releases)
         n_frames = max(1, round(p / 1000 / run.period_us))
         late_rel = int(np.isin(late, np.fromiter(rel, dtype=np.int64, count=len(rel))).sum()) if rel else 0
-        skipped_rel = int((skipped % n_frames == min(rel) % n_frames).sum()) if rel else 0
+        # a skipped frame slips the group when one of its tasks is released at that phase (tasks of a group
+        # may sit at different slots: guidance and housekeeping at 1 Hz)
+        phases = np.fromiter({r % n_frames for r in rel}, dtype=np.int64)
+        skipped_rel = int(np.isin(skipped % n_frames, phases).sum()) if rel else 0
         out[f"{1e9 / p:g} Hz"] = {
             "period_ms": p / 1e6,
             "tasks": names,
@@ -227,23 +250,40 @@ def _rate_groups(run: RunData) -> dict[str, dict[str, Any]]:
     return out
 
 
-def analysed_bounds(run: RunData) -> dict[str, float]:
-    """Analysed WCRT per message (µs) for the run's scenario; {} when the analysis cannot run."""
-    if run.resolved is None:
-        return {}
-    try:
-        from tools.bus_analyze import analyze_scenario
-        from tools.scenario import scenario_catalogue
+def analysed_bounds(run: RunData) -> tuple[dict[str, float], str | None]:
+    """Analysed WCRT per message (µs) for the run's scenario, and why there is none (or None).
 
-        cat = scenario_catalogue(run.resolved)
-        res = analyze_scenario(run.resolved, cat)
-    except Exception:
-        return {}
-    return {name: float(m["wcrt_us"]) for name, m in res["messages"].items() if m.get("wcrt_us") is not None}
+    From the log: its catalogue and the flight software's files (schedule, gains, missions) as they flew;
+    the plant's data files come from the disk (the log does not hold them)."""
+    if run.resolved is None:
+        return {}, "the log has no scenario.resolved.json attachment"
+    if "catalogue.dbc" not in run.attachments:
+        return {}, "the log has no catalogue.dbc attachment"
+    import tempfile
+
+    from bus.catalogue import load_catalogue
+    from bus.schema import ConfigError
+    from tools.bus_analyze import analyze_scenario
+    from tools.flightfiles import from_recording
+
+    with tempfile.TemporaryDirectory(prefix="fswemu-budget-") as tmp:
+        try:
+            dbc = Path(tmp) / "catalogue.dbc"
+            dbc.write_bytes(run.attachments["catalogue.dbc"])
+            resolved = from_recording(run.resolved, run.attachments, set(), Path(tmp))
+            resolved["bus"] = {**resolved["bus"], "dbc": str(dbc)}
+            bus = resolved["bus"]
+            cat = load_catalogue(dbc, period_overrides_ms=bus.get("periods_ms"), offsets_ms=bus.get("offsets_ms"))
+            res = analyze_scenario(resolved, cat)
+        except (ConfigError, ValueError, KeyError, OSError) as exc:
+            return {}, f"the CAN response-time analysis could not run: {exc}"
+    bounds = {name: float(m["wcrt_us"]) for name, m in res["messages"].items() if m.get("wcrt_us") is not None}
+    return bounds, None
 
 
 def report(run: RunData, limits: dict[str, Any]) -> dict[str, Any]:
     clock = run.clock
+    tolerance = late_tolerance_us(run, limits)
     tasks_out: dict[str, Any] = {}
     for name, td in run.tasks.items():
         arrays = {k: np.asarray(getattr(td, k), dtype=float) for k in ("wall", "cpu", "target")}
@@ -271,7 +311,8 @@ def report(run: RunData, limits: dict[str, Any]) -> dict[str, Any]:
     frame_out: dict[str, Any] = {
         "frames": int(run.frame.size),
         "skipped": int(run.skipped.sum()),
-        "late": int(((run.lateness_us > 0) & ran).sum()),
+        "late": int(((run.lateness_us > tolerance) & ran).sum()),
+        "late_tolerance_us": tolerance,
         "utilisation_pct": {
             "mean": round(float(u.mean()), 3) if u.size else None,
             "p99": round(float(np.percentile(u, 99, method="higher")), 3) if u.size else None,
@@ -298,7 +339,7 @@ def report(run: RunData, limits: dict[str, Any]) -> dict[str, Any]:
             "utilisation_pct": round(float(util[i]), 3),
             "activations": ran_in,
         }
-    bounds = analysed_bounds(run)
+    bounds, analysis_error = analysed_bounds(run)
     msgs_out: dict[str, Any] = {}
     for name, m in sorted((run.bus.get("messages") or {}).items()):
         lat = m.get("latency_us", {})
@@ -307,6 +348,9 @@ def report(run: RunData, limits: dict[str, Any]) -> dict[str, Any]:
     return {
         "file": str(run.path),
         "complete": run.complete,
+        "run_status": run.run_status,
+        "run_error": run.run_error,
+        "message_analysis_error": analysis_error,  # why no message has an analysed WCRT, or null
         "clock": clock,
         "emulated": clock == "target",
         "cost_model": run.cost_model,
@@ -314,7 +358,7 @@ def report(run: RunData, limits: dict[str, Any]) -> dict[str, Any]:
         "minor_frame_us": run.period_us,
         "tasks": tasks_out,
         "frame": frame_out,
-        "rate_groups": _rate_groups(run),
+        "rate_groups": _rate_groups(run, tolerance),
         "bus": {"load_pct": run.bus.get("load_pct"), "frames": run.bus.get("frames")},
         "messages": msgs_out,
         "verdicts": verdicts,
@@ -340,6 +384,9 @@ def load_limits(path: Path | None, tasks: set[str], messages: set[str]) -> dict[
             raise BudgetError(f"{path}: {where} = {v!r} must be a non-negative number")
         return float(v)
 
+    for key in ("tasks", "messages", "frame"):
+        if key in raw and not isinstance(raw[key], dict):
+            raise BudgetError(f"{path}: {key} = {raw[key]!r} must be a table ([{key}...])")
     out: dict[str, Any] = {"tasks": {}, "messages": {}, "frame": {}}
     for name, tab in raw.get("tasks", {}).items():
         if name not in tasks:
@@ -357,10 +404,11 @@ def load_limits(path: Path | None, tasks: set[str], messages: set[str]) -> dict[
             raise BudgetError(f"{path}: [messages.{name}]: the one limit is latency_us")
         out["messages"][name] = {"latency_us": number(f"[messages.{name}] latency_us", tab.get("latency_us"))}
     fr = raw.get("frame", {})
-    if not isinstance(fr, dict) or set(fr) - {"utilisation_pct"}:
-        raise BudgetError(f"{path}: [frame]: the one limit is utilisation_pct")
-    if "utilisation_pct" in fr:
-        out["frame"]["utilisation_pct"] = number("[frame] utilisation_pct", fr["utilisation_pct"])
+    if set(fr) - {"utilisation_pct", "late_us"}:
+        raise BudgetError(f"{path}: [frame]: the limits are utilisation_pct and late_us")
+    for k in ("utilisation_pct", "late_us"):
+        if k in fr:
+            out["frame"][k] = number(f"[frame] {k}", fr[k])
     return out
 
 
@@ -407,7 +455,8 @@ def _verdicts(
                 add("task", name, k, float(t["overruns"]), bound, True, src)
     fl = limits.get("frame", {})
     bound = fl.get("utilisation_pct", float(run.schedule.get("max_utilisation_pct", 100.0)))
-    stat = "max" if fl or clock == "target" else "p99"  # the same reasoning as the tasks' defaults
+    # the same reasoning as the tasks' defaults
+    stat = "max" if "utilisation_pct" in fl or clock == "target" else "p99"
     add(
         "frame",
         "minor frame",
@@ -415,7 +464,12 @@ def _verdicts(
         frame["utilisation_pct"][stat],
         bound,
         True,
-        "limits file" if fl else "schedule",
+        "limits file" if "utilisation_pct" in fl else "schedule",
+    )
+    # the run itself: a gate must not pass a run that crashed or failed on the strength of what it did log
+    out.append(_run_verdict("log", "complete", run.complete, "the log is unfinished (the run crashed)"))
+    out.append(
+        _run_verdict("status", "ok", run.run_status != "failed", f"the run failed: {run.run_error or 'no reason'}")
     )
     user_m = limits.get("messages", {})
     for name, m in msgs.items():
@@ -429,6 +483,26 @@ def _verdicts(
     return out
 
 
+def _run_verdict(name: str, limit: str, passed: bool, why: str) -> dict[str, Any]:
+    return {
+        "kind": "run",
+        "name": name,
+        "limit": limit,
+        "value": None,
+        "bound": None,
+        "op": "",
+        "passed": bool(passed),
+        "source": "the log",
+        "text": None if passed else why,
+    }
+
+
+def _failure_text(v: dict[str, Any]) -> str:
+    if v.get("text"):
+        return f"{v['kind']} {v['name']}: {v['text']}"
+    return f"{v['kind']} {v['name']}: {v['limit']} = {v['value']} not {v['op']} {v['bound']} ({v['source']})"
+
+
 def junit_xml(rep: dict[str, Any]) -> str:
     cases = []
     fails = 0
@@ -437,7 +511,7 @@ def junit_xml(rep: dict[str, Any]) -> str:
         body = ""
         if not v["passed"]:
             fails += 1
-            msg = f"{v['kind']} {v['name']}: {v['limit']} = {v['value']} not {v['op']} {v['bound']} ({v['source']})"
+            msg = _failure_text(v)
             body = f'<failure message={quoteattr(msg)} type="budget">{escape(msg)}</failure>'
         cases.append(f'  <testcase classname="fswemu.budget.{v["kind"]}" name={quoteattr(name)}>{body}</testcase>')
     head = (
@@ -454,7 +528,11 @@ def _text(rep: dict[str, Any]) -> str:
         if rep["emulated"]
         else f"this host ({clk} time)"
     )
-    lines = [f"{rep['file']}: timing budget on {emu}; minor frame {rep['minor_frame_us']:g} µs"]
+    states = [] if rep["complete"] else ["UNFINISHED log: the run crashed"]
+    if rep["run_status"] == "failed":
+        states.append("the run FAILED")
+    state = f" ({'; '.join(states)})" if states else ""
+    lines = [f"{rep['file']}{state}: timing budget on {emu}; minor frame {rep['minor_frame_us']:g} µs"]
     key = {"target": "target_us", "cpu": "cpu_us", "wall": "wall_us"}[clk]
     lines.append(
         f"  {'task':<14}{'activ.':>8}{'budget':>9}{'mean':>9}{'p99':>9}{'p99.9':>9}{'max':>9}{'margin':>9}"
@@ -473,7 +551,9 @@ def _text(rep: dict[str, Any]) -> str:
     fr = rep["frame"]
     u = fr["utilisation_pct"]
     lines.append(
-        f"  minor frames: {fr['frames']} ({fr['skipped']} skipped, {fr['late']} started late); utilisation mean "
+        f"  minor frames: {fr['frames']} ({fr['skipped']} skipped, {fr['late']} started late"
+        + (f" by more than {fr['late_tolerance_us']:g} µs" if fr["late_tolerance_us"] else "")
+        + "); utilisation mean "
         f"{u['mean']} %, p99 {u['p99']} %, max {u['max']} %"
     )
     if "worst" in fr:
@@ -487,6 +567,8 @@ def _text(rep: dict[str, Any]) -> str:
     bus = rep["bus"]
     if bus.get("load_pct") is not None:
         lines.append(f"  bus: {bus['frames']} frames, load {bus['load_pct']:.2f} %")
+    if rep["message_analysis_error"]:
+        lines.append(f"    no message latency is checked against an analysed WCRT: {rep['message_analysis_error']}")
     for name, m in rep["messages"].items():
         lat = m["latency_us"]
         b = f"{m['wcrt_us']:.0f}" if m.get("wcrt_us") is not None else "-"
@@ -499,9 +581,7 @@ def _text(rep: dict[str, Any]) -> str:
         + ("" if not failed else "; FAILED:")
     )
     for v in failed:
-        lines.append(
-            f"    {v['kind']} {v['name']}: {v['limit']} = {v['value']} not {v['op']} {v['bound']} ({v['source']})"
-        )
+        lines.append(f"    {_failure_text(v)}")
     return "\n".join(lines)
 
 

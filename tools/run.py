@@ -48,6 +48,10 @@ NO_PROGRESS_TIMEOUT_S = 60.0
 CHILD_GRACE_S = 2.0
 
 
+class _Terminated(Exception):
+    """SIGTERM or SIGHUP reached the runner: the run stops as on Ctrl-C (the signal's name)."""
+
+
 class RunError(RuntimeError):
     pass
 
@@ -235,6 +239,16 @@ class Runner:
         monitor: BusNode | None = None
         tele_listener: socket.socket | None = None
         summary: dict[str, Any] = {}
+        stop_signal: list[int] = []
+
+        def _terminate(signum: int, _frame: Any) -> None:
+            # `timeout`, a CI cancel, systemd: stop as on Ctrl-C, closing the log and writing summary.json;
+            # a second signal must not cut that short
+            signal.signal(signum, signal.SIG_IGN)
+            stop_signal.append(signum)
+            raise _Terminated(signal.Signals(signum).name)
+
+        previous = {sig: signal.signal(sig, _terminate) for sig in (signal.SIGTERM, signal.SIGHUP)}
         try:
             if opts.channel is None:
                 r_fd, w_fd = os.pipe()
@@ -283,6 +297,9 @@ class Runner:
         except KeyboardInterrupt:
             failure = "interrupted (Ctrl-C)"
             interrupted = True
+        except _Terminated as exc:
+            failure = f"terminated by {exc}"
+            interrupted = True
         except RunError as exc:
             failure = str(exc)
         finally:
@@ -303,6 +320,8 @@ class Runner:
                 rundir.rmdir()
             self._app_reports(summary, mcap_path)
             (opts.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
         if self.progress:
             # the last progress update may be up to 0.5 s old: end the line on the run's real figures
             sys.stderr.write(f"\r{_done_line(summary, mcap_path)}\n" if not failure else "\n")
@@ -312,7 +331,7 @@ class Runner:
                 f"fswemu run: the log so far is in {mcap_path} (closed properly; 'fswemu info' reads it)",
                 file=sys.stderr,
             )
-            return 130 if interrupted else 1
+            return 128 + stop_signal[0] if stop_signal else 130 if interrupted else 1
         if summary.get("stopped_by_ground"):
             # not a failure, but not the scenario's end either: say so even without a terminal
             print(f"fswemu run: {summary.get('end')}; the log is complete: {mcap_path}", file=sys.stderr)
