@@ -248,17 +248,20 @@ def load_catalogue(
                     is_integer=(scale == 1.0 and offset == 0.0),
                 )
             )
+        # a value from the scenario is named as the scenario's key, one from the DBC as the DBC's message
         period_ms = overrides.pop(m.name, None)
+        where = f"[bus] periods_ms.{m.name}" if period_ms is not None else f"{p.name}: {m.name}"
         if period_ms is None:
             period_ms = float(m.cycle_time or 0)
         if period_ms < 0 or not math.isfinite(period_ms):
-            raise CatalogueError(f"{p.name}: {m.name}: period {period_ms} ms is not valid")
+            raise CatalogueError(f"{where}: period {period_ms} ms is not valid")
         offset_ms = offsets.pop(m.name, None)
+        where = f"[bus] offsets_ms.{m.name} = {offset_ms:g}" if offset_ms is not None else f"{p.name}: {m.name}"
         if offset_ms is None:
             offset_ms = float(_attr(m, "GenMsgStartDelayTime"))
         if not (math.isfinite(offset_ms) and offset_ms >= 0 and (offset_ms == 0 or offset_ms < period_ms)):
             raise CatalogueError(
-                f"{p.name}: {m.name}: offset {offset_ms:g} ms must be >= 0 and less than its period ({period_ms:g} ms)"
+                f"{where}: offset {offset_ms:g} ms must be >= 0 and less than the period ({period_ms:g} ms)"
             )
         enc, dec, enc_c = _generate_codec(m.name, m.length, sigs)
         messages.append(
@@ -282,9 +285,9 @@ def load_catalogue(
             )
         )
     if overrides:
-        raise CatalogueError(f"{p.name}: period override for unknown message(s): {', '.join(sorted(overrides))}")
+        raise CatalogueError(f"[bus] periods_ms: no message {', '.join(sorted(overrides))} in {p.name}")
     if offsets:
-        raise CatalogueError(f"{p.name}: offset for unknown message(s): {', '.join(sorted(offsets))}")
+        raise CatalogueError(f"[bus] offsets_ms: no message {', '.join(sorted(offsets))} in {p.name}")
     by_name = {spec.name: spec for spec in messages}
     by_key: dict[tuple[int, bool], MessageSpec] = {}
     for spec in messages:

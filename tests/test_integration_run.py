@@ -180,6 +180,8 @@ def test_sigterm_of_the_runner_closes_the_log_and_writes_the_summary(tmp_path: P
         (["--set", "executive.lateness_policy=sometimes"], "lateness_policy"),
         (["--set", "lateral_law"], "KEY=VALUE"),
         (["--duration", "0"], "duration_s"),
+        (["--set", "bus.offsets_ms.AIR_RATES=50"], "[bus] offsets_ms.AIR_RATES = 50: offset 50 ms must be"),
+        (["--set", "bus.periods_ms.NOPE=10"], "[bus] periods_ms: no message NOPE in catalogue.dbc"),
     ],
 )
 def test_bad_input_gives_a_short_error_and_no_traceback(tmp_path: Path, args: list[str], expect: str) -> None:

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from bus.catalogue import load_catalogue
+from bus.catalogue import CatalogueError, load_catalogue
 from bus.faults import HANDSHAKE_MESSAGES
 from bus.node import BusConnectionError, BusNode
 from bus.schema import ConfigError
@@ -154,7 +154,7 @@ class Runner:
             )
             self.fsw = build_flight_software(r, self.catalogue)
             Plant(r, self.catalogue)  # builds every model: validates the plant's sections now, not in a child
-        except ConfigError as exc:
+        except (ConfigError, CatalogueError) as exc:
             msg = str(exc)
             raise ConfigError(msg if msg.startswith("/") else f"{opts.scenario}: {msg}") from None
         self.children: dict[str, Child] = {}
