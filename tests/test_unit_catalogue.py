@@ -278,7 +278,7 @@ def test_same_id_standard_and_extended_is_not_a_duplicate(tmp_path: Path) -> Non
 
 
 def test_unknown_period_override() -> None:
-    with pytest.raises(CatalogueError, match="unknown message") as ei:
+    with pytest.raises(CatalogueError, match=r"\[bus\] periods_ms: no message NOT_A_MESSAGE in catalogue.dbc") as ei:
         load_catalogue(period_overrides_ms={"NOT_A_MESSAGE": 5, "AIR_RATES": 20})
     assert "NOT_A_MESSAGE" in str(ei.value)
     assert "AIR_RATES" not in str(ei.value)
