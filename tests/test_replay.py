@@ -323,6 +323,16 @@ def test_every_log_reader_names_a_file_that_is_not_mcap_once_in_one_line(tmp_pat
     assert last.startswith(f"fswemu {command[0]}: ") and "not an MCAP file (starts with b'# not a '" in last
 
 
+@pytest.mark.parametrize("command", [["info"], ["budget"], ["review"], ["export", "--topic", "/fsw/frame", "x.csv"]])
+def test_an_empty_log_is_refused_by_name_not_read_as_an_empty_run(tmp_path: Path, command: list[str]) -> None:
+    empty = tmp_path / "run.mcap"
+    empty.write_bytes(b"")  # what a run killed as it opened its log leaves
+    r = fswemu(command[0], str(empty), *command[1:])
+    assert r.returncode == 2 and f"{empty}: holds no MCAP records (0 bytes): nothing was logged" in r.stderr
+    r = fswemu("diff", str(empty), str(empty))
+    assert r.returncode == 2 and "holds no MCAP records" in r.stderr
+
+
 def test_replay_flies_the_recorded_files_not_todays(tmp_path: Path) -> None:
     import shutil
 

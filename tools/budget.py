@@ -46,7 +46,13 @@ from xml.sax.saxutils import escape, quoteattr
 import msgspec
 import numpy as np
 
-from tools.runlog.reader import NotMcapError, iter_topic_data, read_attachments, read_metadata, read_summary
+from tools.runlog.reader import (
+    NotMcapError,
+    iter_topic_data,
+    read_attachments,
+    read_metadata,
+    read_run_summary,
+)
 
 TASK_LIMITS = ("p99_us", "max_us", "margin_pct", "overruns")
 STAT_KEYS = ("min", "mean", "p99", "p99_9", "max")
@@ -111,7 +117,7 @@ def _meta(meta: dict[str, dict[str, str]], name: str, key: str, default: Any = N
 
 def load_run(path: Path) -> RunData:
     try:
-        summ = read_summary(path)
+        summ = read_run_summary(path)
     except FileNotFoundError:
         raise BudgetError(f"{path}: no such file") from None
     except NotMcapError as exc:

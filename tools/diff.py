@@ -24,7 +24,13 @@ import msgspec
 import numpy as np
 
 from tools.review import SIGNALS
-from tools.runlog.reader import NotMcapError, iter_topic_data, read_attachments, read_metadata, read_summary
+from tools.runlog.reader import (
+    NotMcapError,
+    iter_topic_data,
+    read_attachments,
+    read_metadata,
+    read_run_summary,
+)
 
 
 class DiffError(ValueError):
@@ -53,7 +59,7 @@ def _meta_json(meta: dict[str, dict[str, str]], name: str, key: str) -> Any:
 
 def load(path: Path) -> dict[str, Any]:
     try:
-        summ = read_summary(path)
+        summ = read_run_summary(path)
     except FileNotFoundError:
         raise DiffError(f"{path}: no such file") from None
     except NotMcapError as exc:

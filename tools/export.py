@@ -16,7 +16,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from tools.runlog.reader import NotMcapError, iter_topic_data, read_summary
+from tools.runlog.reader import NotMcapError, iter_topic_data, read_run_summary
 
 
 class ExportError(ValueError):
@@ -39,7 +39,7 @@ def _flatten(obj: dict[str, Any], prefix: str = "") -> Iterator[tuple[str, Any]]
 
 def rows(path: Path, topic: str) -> tuple[list[str], list[dict[str, Any]]]:
     try:
-        summ = read_summary(path)
+        summ = read_run_summary(path)
     except FileNotFoundError:
         raise ExportError(f"{path}: no such file") from None
     except NotMcapError as exc:

@@ -27,7 +27,13 @@ from bus.telemetry import (
     FRM_SKIPPED,
     FRM_TARGET_OVERRUN,
 )
-from tools.runlog.reader import NotMcapError, iter_messages, read_attachments, read_metadata, read_summary
+from tools.runlog.reader import (
+    NotMcapError,
+    iter_messages,
+    read_attachments,
+    read_metadata,
+    read_run_summary,
+)
 from tools.runstats import RunStats
 
 
@@ -119,7 +125,7 @@ def info(path: Path, *, as_json: bool = False) -> int:
         print(f"fswemu info: {path}: not a run.mcap (nor a robot-table summary.json)", file=sys.stderr)
         return 2
     try:
-        summ = read_summary(path)
+        summ = read_run_summary(path)
     except FileNotFoundError:
         print(f"fswemu info: {path}: no such file", file=sys.stderr)
         return 2

@@ -49,7 +49,7 @@ from tools.runlog.reader import (
     log_error_text,
     read_attachments,
     read_metadata,
-    read_summary,
+    read_run_summary,
 )
 
 LEVELS = {1: "debug", 2: "info", 3: "warning", 4: "error", 5: "fatal"}
@@ -121,7 +121,7 @@ def load(path: Path) -> dict[str, Any]:
 
 
 def _load(path: Path) -> dict[str, Any]:
-    summ = read_summary(path)
+    summ = read_run_summary(path)
     atts = read_attachments(path)
     resolved = json.loads(atts["scenario.resolved.json"]) if "scenario.resolved.json" in atts else {}
     cost_model = meta_value(read_metadata(path).get("fsw", {}).get("cost_model", '"ideal"'))

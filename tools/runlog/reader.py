@@ -74,11 +74,13 @@ from ._scan import MessageBatch, NotMcapError, Scanner, _chunk_records, check_ma
 
 __all__ = [
     "CorruptLogError",
+    "EmptyLogError",
     "LogSummary",
     "NotMcapError",
     "iter_messages",
     "read_attachments",
     "read_metadata",
+    "read_run_summary",
     "read_summary",
 ]
 
@@ -428,6 +430,21 @@ def _iter_unfinished_ordered(
 
 
 # ---------------------------------------------------------------- summary, attachments, metadata
+
+
+class EmptyLogError(NotMcapError):
+    """A file with no MCAP record at all: an empty log is valid MCAP-wise, but there is nothing to read."""
+
+
+def read_run_summary(path: PathLike) -> LogSummary:
+    """``read_summary`` for the commands that inspect a run: a log that holds nothing is refused by name."""
+    summ = read_summary(path)
+    if not summ.complete and not (summ.message_count or summ.topics or summ.attachment_names or summ.metadata):
+        size = os.stat(path).st_size
+        raise EmptyLogError(
+            f"{path}: holds no MCAP records ({size} bytes): nothing was logged (a run stopped as it opened its log?)"
+        )
+    return summ
 
 
 def read_summary(path: PathLike) -> LogSummary:
