@@ -355,3 +355,17 @@ def test_replay_flies_the_recorded_files_not_todays(tmp_path: Path) -> None:
     assert rc == 0 and rep["bit_exact"], rep["first_divergence"]
     r = fswemu("replay", str(mcap), "--set", "lateral_law.design=0.05")
     assert r.returncode == 2 and "lateral_rho_0.05.json: gains file not found" in r.stderr
+
+
+def test_a_replay_log_diffs_against_its_recording_like_a_run(lateral_log: Path, tmp_path: Path) -> None:
+    out = tmp_path / "again"
+    r = fswemu("replay", str(lateral_log), "--out", str(out))
+    assert r.returncode == 0, r.stdout + r.stderr
+    r = fswemu("diff", str(lateral_log), str(out / "run.mcap"), "--json")
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    # the replay reports the files that flew as the run named them (not its temporary copies)
+    assert d["configuration"] == [] and d["parameters"] == []
+    # no runner summary in a replay's log: timing and counters are counted from the log itself
+    assert d["timing"] and all(row["a"] and row["b"] for row in d["timing"].values())
+    assert d["timing"]["lateral_law"]["b"]["activations"] == 2000

@@ -276,7 +276,7 @@ def analysed_bounds(run: RunData) -> tuple[dict[str, float], str | None]:
         try:
             dbc = Path(tmp) / "catalogue.dbc"
             dbc.write_bytes(run.attachments["catalogue.dbc"])
-            resolved = from_recording(run.resolved, run.attachments, set(), Path(tmp))
+            resolved, _ = from_recording(run.resolved, run.attachments, set(), Path(tmp))
             resolved["bus"] = {**resolved["bus"], "dbc": str(dbc)}
             bus = resolved["bus"]
             cat = load_catalogue(dbc, period_overrides_ms=bus.get("periods_ms"), offsets_ms=bus.get("offsets_ms"))

@@ -86,11 +86,21 @@ def load(path: Path) -> dict[str, Any]:
                 truth[model][label] = (ts, np.array([fn(m) for m in recs], dtype=float))
             except (KeyError, TypeError, IndexError):
                 continue
+    summary = {k: _meta_json(meta, "summary", k) for k in ("tasks", "counters", "bus", "sim_time_s")}
+    if summary["tasks"] is None:
+        # no runner summary (a replay's log, a crashed run's): the same figures, counted from the log itself
+        from tools.info import stats_from_log
+
+        st, _ = stats_from_log(path)
+        s = st.summary()
+        for name, task_stats in st.tasks.items():
+            s["tasks"][name]["overruns"] = task_stats.overruns
+        summary = {"tasks": s["tasks"], "counters": dict(st.counters), "bus": s["bus"], "sim_time_s": s["sim_time_s"]}
     return {
         "path": path,
         "resolved": resolved,
         "task_config": _meta_json(meta, "fsw", "task_config") or {},
-        "summary": {k: _meta_json(meta, "summary", k) for k in ("tasks", "counters", "bus", "sim_time_s")},
+        "summary": summary,
         "truth": truth,
         "complete": summ.complete,
     }

@@ -65,37 +65,54 @@ def touched_sections(sets: Iterable[str]) -> set[str]:
     return out
 
 
-def from_recording(resolved: dict[str, Any], atts: dict[str, bytes], keep_disk: set[str], tmp: Path) -> dict[str, Any]:
-    """A copy of ``resolved`` whose file keys point at the recorded files, written under ``tmp``.
+def from_recording(
+    resolved: dict[str, Any], atts: dict[str, bytes], keep_disk: set[str], tmp: Path
+) -> tuple[dict[str, Any], dict[str, str]]:
+    """A copy of ``resolved`` whose file keys point at the recorded files, written under ``tmp``; and each
+    written path (file or directory) with the path the run had read it from, for what the flight software
+    reports of itself (a task's ``gains_file``: the file that flew, not the replay's temporary copy).
 
     Sections in ``keep_disk`` (re-chosen by a --set) keep their disk files; a file the log does not hold
     (a log from before it was attached) is left to the disk as well.
     """
     r = copy.deepcopy(resolved)
+    base = Path(str(resolved.get("scenario", {}).get("dir", ".")))
+    renames: dict[str, str] = {}
 
-    def put(name: str, data: bytes) -> str:
+    def put(name: str, data: bytes, original: Path) -> str:
         p = tmp / name
         p.parent.mkdir(parents=True, exist_ok=True)
         p.write_bytes(data)
+        renames[str(p)] = str(original)
         return str(p)
 
     if "executive" not in keep_disk and "schedule.toml" in atts:
-        r.setdefault("executive", {})["schedule"] = put("schedule.toml", atts["schedule.toml"])
+        ex = r.setdefault("executive", {})
+        ex["schedule"] = put("schedule.toml", atts["schedule.toml"], base / str(ex.get("schedule", "")))
     for section in ("guidance", "attitude_ref"):
         att = f"{section}.mission.toml"
-        if section not in keep_disk and att in atts and isinstance(r.get(section), dict):
-            r[section]["mission"] = put(f"{section}/{_mission_name(r[section])}", atts[att])
+        sec = r.get(section)
+        if section not in keep_disk and att in atts and isinstance(sec, dict):
+            original = base / sec["mission"] if sec.get("mission") else _default_mission()
+            sec["mission"] = put(f"{section}/{original.name}", atts[att], original)
     if "lateral_law" not in keep_disk and "lateral_law.gains.json" in atts:
-        _lateral_from_recording(r, atts, put, tmp / "gain_sets")
-    return r
+        _lateral_from_recording(r, atts, put, base, tmp / "gain_sets", renames)
+    return r, renames
 
 
-def _mission_name(section: dict[str, Any]) -> str:
-    return Path(str(section.get("mission") or "mission.toml")).name
+def _default_mission() -> Path:
+    from flight_sw.apps.guidance.task import DEFAULT_MISSION
+
+    return DEFAULT_MISSION
 
 
 def _lateral_from_recording(
-    r: dict[str, Any], atts: dict[str, bytes], put: Callable[[str, bytes], str], gains_dir: Path
+    r: dict[str, Any],
+    atts: dict[str, bytes],
+    put: Callable[[str, bytes, Path], str],
+    base: Path,
+    gains_dir: Path,
+    renames: dict[str, str],
 ) -> None:
     from bus.schema import validate_section
     from flight_sw.apps.lateral.task import SECTION, design_file
@@ -103,14 +120,30 @@ def _lateral_from_recording(
     ll = r.setdefault("lateral_law", {})
     cfg = validate_section(ll, SECTION, "[lateral_law]")
     flown = atts["lateral_law.gains.json"]
-    flown_name = Path(cfg["gains"]).name if cfg["gains"] else design_file(cfg["design"])
+    original_dir = base / cfg["gains_dir"]
+    original = base / cfg["gains"] if cfg["gains"] else original_dir / design_file(cfg["design"])
     sets = {name[len(GAIN_SETS) :]: data for name, data in atts.items() if name.startswith(GAIN_SETS)}
     if sets:
         # the same names in one directory: the same gain_sets, in the same order (LAT_GAINSET indices)
         for name, data in sets.items():
-            put(f"{gains_dir.name}/{name}", data)
+            put(f"{gains_dir.name}/{name}", data, original_dir / name)
         ll["gains_dir"] = str(gains_dir)
-        if sets.get(flown_name) == flown:
-            ll["gains"] = str(gains_dir / flown_name)
+        renames[str(gains_dir)] = str(original_dir)
+        if sets.get(original.name) == flown and original.parent == original_dir:
+            ll["gains"] = str(gains_dir / original.name)
             return
-    ll["gains"] = put(f"flown/{flown_name}", flown)
+    ll["gains"] = put(f"flown/{original.name}", flown, original)
+
+
+def as_recorded(obj: Any, renames: dict[str, str]) -> Any:
+    """``obj`` (JSON-like) with every path ``from_recording`` wrote replaced by the path the run read."""
+    if isinstance(obj, str):
+        for tmp in sorted(renames, key=len, reverse=True):  # a file before the directory holding it
+            if obj == tmp or obj.startswith(tmp + "/"):
+                return renames[tmp] + obj[len(tmp) :]
+        return obj
+    if isinstance(obj, dict):
+        return {k: as_recorded(v, renames) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [as_recorded(v, renames) for v in obj]
+    return obj

@@ -21,6 +21,7 @@ compares the frames' contents (their queue times were the host's clock).
 from __future__ import annotations
 
 import copy
+import gc
 import json
 import sys
 import tempfile
@@ -44,7 +45,7 @@ from bus.wire import (
     PKT_FRAMES,
     PLANT_NODE_ID,
 )
-from tools.flightfiles import attach_flight_files, from_recording, touched_sections
+from tools.flightfiles import as_recorded, attach_flight_files, from_recording, touched_sections
 from tools.runlog.reader import iter_topic_data, log_error_text, read_attachments, read_summary
 
 
@@ -286,14 +287,12 @@ def replay(
     ``apply_uplink``: re-apply the recorded ground commands (parameter changes, an abort) at their frames."""
     from flight_sw.config import build_flight_software
     from flight_sw.executive.executive import Executive
-    from flight_sw.executive.timesource import LockstepBarrier, expected_inputs
 
     with tempfile.TemporaryDirectory(prefix="fswemu-replay-") as tmp:
         # what flew, from the log: not what is on disk today (a gains file tuned since, a project moved)
+        resolved, renames = from_recording(rec.resolved, rec.attachments, rec.files_from_disk, Path(tmp))
         try:
-            fsw = build_flight_software(
-                from_recording(rec.resolved, rec.attachments, rec.files_from_disk, Path(tmp)), rec.catalogue
-            )
+            fsw = build_flight_software(resolved, rec.catalogue)
         except (ConfigError, ValueError) as exc:
             raise ReplayError(str(exc)) from None
         files: list[tuple[str, bytes, str]] = []
@@ -340,15 +339,31 @@ def replay(
     if apply_uplink and rec.uplink:
         ex.post_frame = _UplinkReplay(ex, rec.uplink)  # no socket: the replay's only ground is the log
     if logger is not None:
-        tel.put(pack_json(REC_HELLO, 0, {**fsw.hello(ex.task_names, rec.resolved["run"]["mode"]), "replay": True}))
+        hello = as_recorded(fsw.hello(ex.task_names, rec.resolved["run"]["mode"]), renames)  # not the temp copies
+        tel.put(pack_json(REC_HELLO, 0, {**hello, "replay": True}))
         logger.attach("scenario.resolved.json", json.dumps(rec.resolved, indent=1).encode(), "application/json")
         logger.attach("catalogue.dbc", rec.catalogue.text, "text/plain")
         for name, data, media in files:  # what this replay flew: its log replays the same way
             logger.attach(name, data, media)
+    # As in the flight-software process: the recording and everything built so far out of the collector's
+    # sight, or a full collection walking the recorded frames costs an activation tens of ms (a false overrun
+    # in the replay's own timing)
+    gc.collect()
+    gc.freeze()
+    try:
+        _run_recorded(rec, ex, fsw, bus)
+    finally:
+        gc.unfreeze()
+    return sent, ex.counters.as_dict()
+
+
+def _run_recorded(rec: Recorded, ex: Any, fsw: Any, bus: _BusLog | None) -> None:
+    from flight_sw.executive.timesource import LockstepBarrier, expected_inputs
+
     if rec.realtime:
         _replay_realtime(rec, ex, bus)
         ex.finish(ex.next_frame * ex.period_ns)
-        return sent, ex.counters.as_dict()
+        return
     barrier = LockstepBarrier(
         ex,
         int(rec.resolved["run"]["n_ticks"]),
@@ -363,7 +378,6 @@ def replay(
         if barrier.done:
             break
     ex.finish(ex.next_frame * ex.period_ns)
-    return sent, ex.counters.as_dict()
 
 
 def _replay_realtime(rec: Recorded, ex: Any, bus: _BusLog | None) -> None:
