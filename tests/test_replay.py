@@ -163,6 +163,33 @@ def test_review_of_a_clean_run_and_its_limits(lateral_log: Path, tmp_path: Path)
     lim.write_text('[limits."aircraft.gamma"]\nmax = 1\n')
     r = fswemu("review", str(lateral_log), "--limits", str(lim))
     assert r.returncode == 2 and "no such signal" in r.stderr
+    lim.write_text('[limits."/plant/aircraft/truth:u"]\nmax = 1\n')
+    r = fswemu("review", str(lateral_log), "--limits", str(lim))
+    assert r.returncode == 2 and "truth:u is a vector of 2: name an element (u.0, u.1, ...)" in r.stderr
+    # any topic of the log; one limits file for every scenario (the example names robot and launch signals)
+    lim.write_text('[limits."/can/ACCEL_CMD:a_roll"]\nmax_abs = 0.001\n[limits."aircraft.p"]\nmax = 9\nafter_s = 99\n')
+    rep = json.loads(fswemu("review", str(lateral_log), "--limits", str(lim), "--json").stdout)
+    roll, late = rep["limits"]
+    assert not roll["passed"] and roll["samples"] == 2000
+    assert late["checked"] is False and late["why_not"] == "no sample after after_s = 99 s"
+    r = fswemu("review", str(lateral_log), "--limits", str(REPO / "docs" / "review_limits.toml"), "--json")
+    assert r.returncode in (0, 1), r.stderr  # checked and judged, not refused
+    skipped = {x["signal"]: x["why_not"] for x in json.loads(r.stdout)["limits"] if x.get("checked") is False}
+    assert skipped == {
+        "robot.tip_deflection_mm": "the run has no robot model",
+        "launch_vehicle.attitude_error_deg": "the run has no launch_vehicle model",
+    }
+
+
+def test_an_anomaly_seen_as_events_and_in_the_timing_records_counts_once(tmp_path: Path) -> None:
+    mcap = _run(
+        tmp_path, LATERAL, "--duration", "3",
+        "--set", 'inject=[{kind="drop", at_s=1.0, duration_s=0.2, message="AIR_RATES"}]',
+    )
+    rep = json.loads(fswemu("review", str(mcap), "--json", timeout=120).stdout)
+    counters = load_json(mcap.parent / "summary.json")["counters"]
+    assert rep["anomaly_counts"]["barrier_miss"] == counters["barrier_misses"] == 20
+    assert rep["anomaly_counts"]["lost_frames"] == counters["lost_frames"]
 
 
 def test_review_puts_an_injected_overrun_first_in_the_timeline(tmp_path: Path) -> None:

@@ -147,6 +147,7 @@ def _load(path: Path) -> dict[str, Any]:
         "data_bitrate": int(resolved.get("bus", {}).get("data_bitrate", 2_000_000)),
         "records": {t: _json_array(v) for t, v in raw.items()},
         "truth_topics": truth_topics,
+        "topics": dict(summ.topics),
         "emulated": cost_model in ("table", "measured"),
     }
 
@@ -170,14 +171,27 @@ def _signals(run: dict[str, Any]) -> dict[str, Series]:
 def _field_series(run: dict[str, Any], topic: str, field: str) -> Series:
     recs = run["records"].get(topic)
     if recs is None:
-        raise ReviewError(f"limits: topic {topic!r} is not one review reads (truth topics, /can/GUID_CMD, ...)")
+        if topic not in run["topics"]:
+            known = ", ".join(t for t, n in sorted(run["topics"].items()) if n)
+            raise ReviewError(f"limits: {topic}:{field}: the log has no topic {topic!r} (topics: {known})")
+        # a topic the review itself does not read (any /can/MESSAGE, say): read it for this limit
+        recs = _json_array([data for _t, _lt, data in iter_topic_data(run["path"], [topic])])
+        run["records"][topic] = recs
     key, _, idx = field.partition(".")
     try:
         vals = [(m.get("t_ns", 0), m[key][int(idx)] if idx else m[key]) for m in recs]
     except (KeyError, IndexError, ValueError, TypeError):
         raise ReviewError(f"limits: {topic}:{field}: no such field in its messages") from None
-    vals.sort()
-    return Series(np.array([a * 1e-9 for a, _ in vals]), np.array([float(b) for _, b in vals]))
+    if vals and isinstance(vals[0][1], list):
+        raise ReviewError(
+            f"limits: {topic}:{field} is a vector of {len(vals[0][1])}: name an element ({field}.0, {field}.1, ...)"
+        )
+    try:
+        y = np.array([float(b) if b is not None else math.nan for _, b in vals])
+    except (TypeError, ValueError):
+        raise ReviewError(f"limits: {topic}:{field}: not a number in its messages") from None
+    order = np.argsort([a for a, _ in vals], kind="stable")
+    return Series(np.array([a * 1e-9 for a, _ in vals])[order], y[order])
 
 
 def timeline(run: dict[str, Any]) -> list[dict[str, Any]]:
@@ -218,6 +232,7 @@ def timeline(run: dict[str, Any]) -> list[dict[str, Any]]:
                     "t_s": start,
                     "kind": kind,
                     "level": "warning",
+                    "derived": True,  # from the timing records: the same anomaly may be logged as events too
                     "source": source,
                     "text": f"{text}: {n} between {start:.3f} and {prev:.3f} s"
                     if n > 1
@@ -253,6 +268,7 @@ def timeline(run: dict[str, Any]) -> list[dict[str, Any]]:
                         "t_s": c["t_ns"] * 1e-9,
                         "kind": key,
                         "level": "warning",
+                        "derived": True,
                         "source": "executive",
                         "text": f"{key.replace('_', ' ')}: {v - last.get(key, 0)} more (total {v})",
                         "count": v - last.get(key, 0),
@@ -299,11 +315,18 @@ def load_limits(path: Path | None, signals: dict[str, Series], run: dict[str, An
             s = _field_series(run, topic, field)
         elif name in signals:
             s = signals[name]
+        elif name.split(".")[0] in SIGNALS and name.split(".")[0] not in {k.split(".")[0] for k in signals}:
+            # one limits file for every scenario: a model this run does not fly is not checked, and says so
+            out.append(_unchecked(name, tab, f"the run has no {name.split('.')[0]} model"))
+            continue
         else:
             known = ", ".join(sorted(signals))
             raise ReviewError(f'{path}: [limits."{name}"]: no such signal in this run (signals: {known})')
         sel = s.t >= float(tab.get("after_s", -math.inf))
         t, y = s.t[sel], s.y[sel]
+        if not len(y):
+            out.append(_unchecked(name, tab, f"no sample after after_s = {tab.get('after_s')} s"))
+            continue
         bad = np.zeros(len(y), dtype=bool)
         if "max" in tab:
             bad |= y > tab["max"]
@@ -324,6 +347,20 @@ def load_limits(path: Path | None, signals: dict[str, Series], run: dict[str, An
             }
         )
     return out
+
+
+def _unchecked(name: str, tab: dict[str, Any], why: str) -> dict[str, Any]:
+    return {
+        "signal": name,
+        "limit": dict(tab),
+        "passed": True,
+        "checked": False,
+        "why_not": why,
+        "violations": 0,
+        "samples": 0,
+        "first_violation": None,
+        "extreme": None,
+    }
 
 
 def bus_load(run: dict[str, Any]) -> Series:
@@ -367,9 +404,14 @@ def review(run: dict[str, Any], limits_path: Path | None) -> tuple[dict[str, Any
                 }
             )
     anomalies.sort(key=lambda x: x["t_ns"])
-    kinds: dict[str, int] = {}
+    # An anomaly both logged as events and derived from the timing records or counters (a barrier miss, lost
+    # frames) is one anomaly: count it by whichever source saw more (events may be rate-limited), not twice.
+    logged: dict[str, int] = {}
+    derived: dict[str, int] = {}
     for a in anomalies:
-        kinds[a["kind"]] = kinds.get(a["kind"], 0) + a["count"]
+        side = derived if a.get("derived") else logged
+        side[a["kind"]] = side.get(a["kind"], 0) + a["count"]
+    kinds = {k: max(logged.get(k, 0), derived.get(k, 0)) for k in sorted(set(logged) | set(derived))}
     timeline_all = sorted([*events, *[a for a in anomalies if a["kind"] == "limit_violation"]], key=lambda x: x["t_ns"])
     rep = {
         "file": str(run["path"]),
@@ -468,6 +510,12 @@ def _plots(run: dict[str, Any], rep: dict[str, Any], sig: dict[str, Series]) -> 
     return out
 
 
+def _verdict_word(lim: dict[str, Any]) -> str:
+    if lim.get("checked") is False:
+        return html.escape(f"not checked: {lim['why_not']}")
+    return "ok" if lim["passed"] else "VIOLATED"
+
+
 def _html(rep: dict[str, Any], plots: list[tuple[str, str]]) -> str:
     rows = "".join(
         f"<tr class='{html.escape(a['level'])}'><td>{a['t_s']:.6f}</td><td>{html.escape(a['level'])}</td>"
@@ -476,7 +524,7 @@ def _html(rep: dict[str, Any], plots: list[tuple[str, str]]) -> str:
     )
     lim = "".join(
         f"<tr><td>{html.escape(x['signal'])}</td><td>{html.escape(json.dumps(x['limit']))}</td>"
-        f"<td>{'ok' if x['passed'] else 'VIOLATED'}</td><td>{html.escape(json.dumps(x['first_violation']))}</td></tr>"
+        f"<td>{_verdict_word(x)}</td><td>{html.escape(json.dumps(x['first_violation']))}</td></tr>"
         for x in rep["limits"]
     )
     first = rep["first_anomaly"]
@@ -523,7 +571,10 @@ def _text(rep: dict[str, Any]) -> str:
             lines.append(f"    ... {len(rep['anomalies']) - 12} more (--json, --html)")
     for lim in rep["limits"]:
         fv = lim["first_violation"]
-        verdict = "ok" if lim["passed"] else f"VIOLATED first at {fv['t_s']:.3f} s ({fv['value']:.6g})"
+        if lim.get("checked") is False:
+            verdict = f"not checked: {lim['why_not']}"
+        else:
+            verdict = "ok" if lim["passed"] else f"VIOLATED first at {fv['t_s']:.3f} s ({fv['value']:.6g})"
         lines.append(f"  limit {lim['signal']} {lim['limit']}: {verdict}")
     return "\n".join(lines)
 
