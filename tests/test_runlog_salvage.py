@@ -424,3 +424,24 @@ def test_fswemu_salvage_names_what_it_cannot_read_or_write(tmp_path: Path) -> No
     r = fswemu("salvage", str(src), str(dst))
     assert r.returncode == 2
     assert r.stderr.strip().splitlines()[-1] == f"fswemu salvage: {dst}: No such file or directory"
+
+
+def test_salvage_writes_through_a_symlink_and_refuses_what_is_not_a_file(tmp_path: Path, run_data: bytes) -> None:
+    import os
+
+    from conftest import fswemu
+
+    src = tmp_path / "cut.mcap"
+    src.write_bytes(run_data[: len(run_data) // 2])
+    target = tmp_path / "target.mcap"
+    link = tmp_path / "link.mcap"
+    link.symlink_to(target)
+    r = fswemu("salvage", str(src), str(link))
+    assert r.returncode == 0, r.stderr
+    assert link.is_symlink() and read_summary(target).complete  # the link kept, its target written
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    for dst in (fifo, tmp_path):
+        r = fswemu("salvage", str(src), str(dst))
+        assert r.returncode == 2 and f"{dst}: not a regular file" in r.stderr
+    assert fifo.exists() and not fifo.is_file()  # left as it was

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 import sys
 from pathlib import Path
@@ -566,6 +567,9 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+_WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EIO})
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     a = ap.parse_args(argv)
@@ -578,6 +582,11 @@ def main(argv: list[str] | None = None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so the exit's flush cannot raise again
         return 141  # 128 + SIGPIPE, what a shell expects of a pipeline's writer
     except OSError as exc:
+        if exc.filename is None and exc.errno in _WRITE_ERRNOS:
+            # a write that failed after the open (a full disk, /dev/full): the file is not in the exception,
+            # but what happened is plain
+            print(f"fswemu {a.cmd}: cannot write the output: {exc.strerror or exc}", file=sys.stderr)
+            return 2
         if exc.filename is None:
             raise  # not a file the user named: the system's or ours, and its traceback is the report
         # An output directory that cannot be made, a file that cannot be read: which, and why, in one line

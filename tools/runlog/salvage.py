@@ -71,9 +71,13 @@ def salvage(src: Path, dst: Path) -> SalvageReport:
     Raises :class:`SalvageError` if ``src`` is not an MCAP file or is ``dst`` itself, and
     ``OSError`` if ``src`` cannot be read or ``dst`` written.
     """
-    src, dst = Path(src), Path(dst)
-    if dst.exists() and src.exists() and os.path.samefile(src, dst):
+    src, named = Path(src), Path(dst)
+    if named.exists() and src.exists() and os.path.samefile(src, named):
         raise SalvageError(f"{src}: refusing to salvage a file onto itself")
+    # a symlink is written through, not replaced by a file of its own; the temporary file goes beside the target
+    dst = Path(os.path.realpath(named))
+    if dst.exists() and not dst.is_file():
+        raise SalvageError(f"{named}: not a regular file (a directory, a pipe or a device): give a file to write")
     tmp = dst.with_name(f".{dst.name}.salvage-tmp")
     try:
         with open(src, "rb") as f, open(tmp, "wb") as out:
@@ -82,8 +86,10 @@ def salvage(src: Path, dst: Path) -> SalvageReport:
     except NotMcapError as exc:
         raise SalvageError(str(exc)) from None
     except OSError as exc:
-        if exc.filename == str(tmp):  # the user named dst; the temporary file beside it is ours
-            raise OSError(exc.errno, exc.strerror, str(dst)) from None
+        if exc.filename in (str(tmp), str(dst)):  # the user named dst; the temporary file beside it is ours
+            raise OSError(exc.errno, exc.strerror, str(named)) from None
+        if exc.filename is None:  # a write that failed after the open: a full disk
+            raise OSError(exc.errno, exc.strerror, str(named)) from None
         raise
     finally:
         if tmp.exists():
