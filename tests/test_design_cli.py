@@ -107,3 +107,9 @@ def test_sampled_loop_table() -> None:
         err = [abs(by_rate[r][ft]["dutch_roll_wn"] - 2.1213) for r in (25.0, 100.0, 500.0)]
         assert err[0] > err[1] > err[2]
     assert abs(by_rate[100.0]["solve"]["dutch_roll_zeta"] - 0.7071) < 0.01
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-1", "x"])
+def test_a_weight_that_is_not_a_finite_non_negative_number_is_refused(value: str) -> None:
+    r = fswemu("design", "lateral", "--rho-g", value)
+    assert r.returncode == 2 and "argument --rho-g" in r.stderr and "Traceback" not in r.stderr

@@ -670,3 +670,12 @@ def test_bridge_copies_frames_both_ways_to_a_python_can_bus(bus: Bus) -> None:
         far.shutdown()
         near.shutdown()
     assert br.to_can == 1 and br.to_hub == 1
+
+
+@pytest.mark.parametrize(("flag", "value"), [("--bitrate", "0"), ("--bitrate", "5"), ("--data-bitrate", "0")])
+def test_fswemu_hub_refuses_a_bit_rate_the_scenarios_would_refuse(tmp_path: Path, flag: str, value: str) -> None:
+    from conftest import fswemu
+
+    r = fswemu("hub", str(tmp_path / "bus.sock"), flag, value, timeout=30)
+    assert r.returncode == 2 and f"argument {flag}: {value}: must be 10,000 to" in r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "bus.sock").exists()

@@ -260,6 +260,14 @@ def test_budget_sum_names_the_frame_that_overflows() -> None:
     assert "11000 µs" in msg
 
 
+def test_budget_sum_names_a_resumable_activity_that_may_slice_into_the_frame() -> None:
+    guidance = {"task": "guidance", "rate_hz": 1, "offset": 2, "budget_us": 5000, "resumable": True}
+    msg = error([{**LAW, "budget_us": 4000}, {**ATT, "budget_us": 3000}, guidance])
+    # frame 0: guidance is not released there, but its slice may run there: named, so the parts add up
+    assert "minor frame 0 (slot 0): budgets sum to 12000 µs" in msg
+    assert "lateral_law 4000, attitude_ref 3000, guidance 5000 as a resumable slice" in msg
+
+
 def test_budget_sum_against_max_utilisation() -> None:
     msg = error([{**LAW, "budget_us": 3000}, {**ATT, "budget_us": 2500}], max_utilisation_pct=50)
     assert "5500 µs" in msg and "5000 µs" in msg and "50 %" in msg

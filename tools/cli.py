@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 import errno
+import math
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from bus.schema import ConfigError
@@ -47,6 +49,32 @@ def _workers(text: str) -> int:
     if n < 1:
         raise argparse.ArgumentTypeError(f"{n}: at least one worker")
     return n
+
+
+def _bit_rate(low: int, high: int) -> Callable[[str], int]:
+    """--bitrate N: bit/s in the range the scenario's [bus] accepts (argparse says so in one line)."""
+
+    def parse(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number of bit/s") from None
+        if not low <= n <= high:
+            raise argparse.ArgumentTypeError(f"{n}: must be {low:,} to {high:,} bit/s")
+        return n
+
+    return parse
+
+
+def _weight(text: str) -> float:
+    """A design weight: a finite number >= 0 (nan or inf would silently give the direct solution)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v) or v < 0:
+        raise argparse.ArgumentTypeError(f"{text}: a weight must be a finite number >= 0")
+    return v
 
 
 def _cmd_run(a: argparse.Namespace) -> int:
@@ -284,8 +312,15 @@ def build_parser() -> argparse.ArgumentParser:
         "Attach with fswemu run --channel PATH, python -m can.logger -i fswemu -c PATH, or cantools.",
     )
     h.add_argument("path", help="socket path to create (mode 0600)")
-    h.add_argument("--bitrate", type=int, default=1_000_000, help="nominal bit rate (default 1 Mbit/s)")
-    h.add_argument("--data-bitrate", type=int, default=2_000_000, help="CAN FD data-phase bit rate")
+    h.add_argument(
+        "--bitrate", type=_bit_rate(10_000, 1_000_000), default=1_000_000, help="nominal bit rate (default 1 Mbit/s)"
+    )
+    h.add_argument(
+        "--data-bitrate",
+        type=_bit_rate(10_000, 16_000_000),
+        default=2_000_000,
+        help="CAN FD data-phase bit rate (default 2 Mbit/s)",
+    )
     h.add_argument("--exit-when-empty", action="store_true", help="stop when the last node has left")
     h.set_defaults(fn=_cmd_hub)
 
@@ -314,11 +349,11 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=DESIGN_LATERAL_EPILOG,
     )
     dl.add_argument("model", nargs="?", help="MODEL.json (default: the note's example aircraft)")
-    dl.add_argument("--rho-e", type=float, help="weight of the eigenvector error (default 1)")
-    dl.add_argument("--rho-g", type=float, help="weight of the gain magnitude (default 0: the direct solution)")
+    dl.add_argument("--rho-e", type=_weight, help="weight of the eigenvector error (default 1)")
+    dl.add_argument("--rho-g", type=_weight, help="weight of the gain magnitude (default 0: the direct solution)")
     dl.add_argument(
         "--rho-r",
-        type=float,
+        type=_weight,
         help="weight of the eigenvector reference constraint (default 100 * max(rho_e, rho_g), as in the note)",
     )
     dl.add_argument("--sweep", action="store_true", help="the note's ten weightings (Table 1)")

@@ -363,6 +363,20 @@ def design(
     max_iterations: int = 12,
     quiet: bool = False,
 ) -> tuple[Facts, Program, Flight, list[dict[str, Any]]]:
+    # the trial mission files live as long as the iteration, not in /tmp for good
+    with tempfile.TemporaryDirectory(prefix="fswemu-design-") as tmp:
+        return _design(Path(tmp), scenario, guess, tol_km, tol_deg, max_iterations, quiet)
+
+
+def _design(
+    tmp: Path,
+    scenario: Path,
+    guess: Program | None,
+    tol_km: float,
+    tol_deg: float,
+    max_iterations: int,
+    quiet: bool,
+) -> tuple[Facts, Program, Flight, list[dict[str, Any]]]:
     scn = load_scenario(scenario, ("guidance.mode='none'",))
     r = scn.resolved
     cat = load_catalogue(
@@ -378,7 +392,6 @@ def design(
     p = guess or Program(pitch_rate_deg_s=1.83818, omega3_deg_s=-0.65906, azimuth_deg=2.2317, ignition_trim_s=0.353)
     t_probe = f.t_sep3 + 0.5
     history: list[dict[str, Any]] = []
-    tmp = Path(tempfile.mkdtemp(prefix="fswemu-design-"))
     n_flights = 0
 
     def evaluate(q: Program) -> tuple[np.ndarray, Program, Flight]:

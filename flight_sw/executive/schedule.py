@@ -243,7 +243,11 @@ def parse_schedule(raw: dict[str, Any], p: Path, text: str, known: tuple[str, ..
         # A resumable activity may take its budget in any frame (as a continuation slice).
         total = sum(a.budget_ns for a in acts if a.resumable or a in frame)
         if total > limit_ns:
-            parts = ", ".join(f"{a.task} {a.budget_ns / 1000:g}" for a in frame)
+            parts = ", ".join(
+                f"{a.task} {a.budget_ns / 1000:g}" + ("" if a in frame else " as a resumable slice")
+                for a in acts
+                if a.resumable or a in frame
+            )
             raise ConfigError(
                 f"{p}: minor frame {k} (slot {k % slots}): budgets sum to {total / 1000:g} µs ({parts}), more than "
                 f"{limit_ns / 1000:g} µs ({top['max_utilisation_pct']:g} % of the {minor_ns / 1000:g} µs minor frame)"
