@@ -261,3 +261,13 @@ def test_rate_group_slips_count_every_phase_and_realtime_jitter_is_no_slip() -> 
     g = _rate_groups(run, tol)["1 Hz"]
     assert g["skipped_releases"] == 2 and g["late_releases"] == 1 and g["slips"] == 3
     assert _rate_groups(run, late_tolerance_us(run, {"frame": {"late_us": 1.0}}))["1 Hz"]["late_releases"] == 4  # 6 releases, 2 of them skipped
+
+
+def test_a_skip_decided_near_the_end_gives_up_only_frames_that_exist() -> None:
+    # 50x slower: the cFS-style skip (half a major frame behind) fires near the end as well, and must not
+    # count frames past the run's last one (it did: 1004 skipped + 1543 run of 2500)
+    sc = load_scenario(ALL, ["scenario.duration_s=5", "executive.cpu_scale=50", "executive.skip_after_slots=0"])
+    r = run_inprocess(sc.resolved, scenario_catalogue(sc.resolved))
+    c = r.counters
+    assert c["skip_events"] >= 2 and c["skipped_slots"] > 0
+    assert c["slots_processed"] + c["skipped_slots"] == sc.resolved["run"]["n_ticks"] == 2500

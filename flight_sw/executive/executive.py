@@ -303,8 +303,8 @@ class Executive:
     def apply_plan(self, p: Plan, start_ns: int, ready_ns: int, barrier_miss: bool = False) -> None:
         """Run what the lateness policy decided now (realtime: every frame it names is already due)."""
         if len(p.skipped):
-            self.give_up(p.skipped, start_ns, p.enter_safe_mode)
-            for k in p.skipped:
+            skipped = self.give_up(p.skipped, start_ns, p.enter_safe_mode)
+            for k in skipped:
                 self.skip_frame(k, start_ns)
         if p.catch_up:
             self.counters.multi_slot_catchups += 1
@@ -313,8 +313,11 @@ class Executive:
             if self.sim_clock is not None:
                 start_ns = self.sim_clock()
 
-    def give_up(self, frames: range, t_ns: int, enter_safe_mode: bool = False) -> None:
-        """Count and report one skip decision (cFS SCH: one skip event, so many slots skipped)."""
+    def give_up(self, frames: range, t_ns: int, enter_safe_mode: bool = False) -> range:
+        """Count and report one skip decision (cFS SCH: one skip event, so many slots skipped); the frames
+        given up, which end with the run (a skip decided near the end may reach past its last frame)."""
+        if self.config.n_frames and frames.stop > self.config.n_frames:
+            frames = range(frames.start, max(frames.start, self.config.n_frames))
         c = self.counters
         c.skip_events += 1
         c.skipped_slots += len(frames)
@@ -328,6 +331,7 @@ class Executive:
         )
         if enter_safe_mode and not self.safe_mode:
             self.enter_safe_mode("late by more than one minor frame", t_ns)
+        return frames
 
     def enter_safe_mode(self, why: str, t_ns: int) -> None:
         self.safe_mode = True

@@ -283,8 +283,14 @@ class LockstepSource(TimeSource):
         if ex.stop_reason is not None:
             return EndReason(True, ex.stop_reason)
         if barrier.ended_early:
-            return EndReason(True, f"{barrier.n_frames} minor frames run (the plant ended the run)")
-        return EndReason(True, f"{self.n_frames} minor frames run")
+            return EndReason(True, f"{_frames_text(ex, barrier.n_frames)} (the plant ended the run)")
+        return EndReason(True, _frames_text(ex, self.n_frames))
+
+
+def _frames_text(ex: Executive, n: int) -> str:
+    """How many minor frames the run had, and, when the lateness policy gave some up, how many ran."""
+    skipped = ex.counters.skipped_slots
+    return f"{n} minor frames run" if not skipped else f"{n} minor frames: {n - skipped} run, {skipped} skipped"
 
 
 class RealtimeSource(TimeSource):
@@ -363,5 +369,5 @@ class RealtimeSource(TimeSource):
             if sync_values[sync_idx][2] and ex.next_frame < n:
                 n = ex.next_frame  # the plant's last tick has come: it has stopped, so do we
                 self.n_frames = n
-                return EndReason(True, f"{n} minor frames run (the plant ended the run)")
-        return EndReason(True, f"{n} minor frames run")
+                return EndReason(True, f"{_frames_text(ex, n)} (the plant ended the run)")
+        return EndReason(True, _frames_text(ex, n))
