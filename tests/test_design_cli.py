@@ -78,6 +78,11 @@ def test_model_file_and_fewer_measurements_than_states(tmp_path: Path) -> None:
     eigs = [complex(a, b) for a, b in rj["closed_loop_eigenvalues"]]
     for want in (-2.5, complex(-1.5, 1.5), complex(-1.5, -1.5)):
         assert min(abs(e - want) for e in eigs) < 1e-9
+    # another aircraft's sweep is not set beside the note's Table 1 and printed gains
+    r = fswemu("design", "lateral", str(model), "--sweep", timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "designs over rho_g/rho_e" in r.stdout and "J_e note" not in r.stdout and "Table 1" not in r.stdout
+    assert "the note's printed matrix" not in r.stdout
 
 
 @pytest.mark.parametrize(

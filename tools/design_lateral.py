@@ -143,7 +143,21 @@ def gains_file(d: Design, model_path: Path, prob: EigenProblem) -> dict[str, Any
     }
 
 
-def table1_text(designs: tuple[Design, ...]) -> str:
+def table1_text(designs: tuple[Design, ...], *, note: bool = True) -> str:
+    """The sweep as the note's Table 1; ``note``: the note's aircraft, so its printed values stand beside ours
+    (for another model they would compare two different aircraft)."""
+    if not note:
+        lines = [
+            "designs over rho_g/rho_e",
+            f"{'rho_e':>8} {'rho_g':>6} {'rho_g/rho_e':>11} | {'J_e':>10} | {'J_g':>8} | "
+            f"{'rms gain':>8} {'found by':>10}",
+        ]
+        for d in designs:
+            lines.append(
+                f"{d.rho_e:8g} {d.rho_g:6g} {d.rho_g / d.rho_e:11g} | {d.J_e:10.4g} | {d.J_g:8.4g} | "
+                f"{d.rms_gain:8.4f} {d.method:>10}"
+            )
+        return "\n".join(lines)
     lines = [
         "Table 1: designs over rho_g/rho_e (ours next to the note's)",
         f"{'rho_e':>8} {'rho_g':>6} {'rho_g/rho_e':>11} | {'J_e':>10} {'J_e note':>10} | {'J_g':>8} "
@@ -162,7 +176,7 @@ def table1_text(designs: tuple[Design, ...]) -> str:
     return "\n".join(lines)
 
 
-def plot_fig1(designs: tuple[Design, ...], path: Path) -> None:
+def plot_fig1(designs: tuple[Design, ...], path: Path, *, note: bool = True) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -172,7 +186,8 @@ def plot_fig1(designs: tuple[Design, ...], path: Path) -> None:
     je = [d.J_e for d in designs]
     jg = [d.J_g for d in designs]
     ax.plot(je, jg, "o-", label="fswemu")
-    ax.plot([r[2] for r in TABLE1], [r[3] for r in TABLE1], "x", ms=9, label="note, Table 1")
+    if note:  # the note's points belong to the note's aircraft only
+        ax.plot([r[2] for r in TABLE1], [r[3] for r in TABLE1], "x", ms=9, label="note, Table 1")
     for d in designs:
         ax.annotate(f"{d.rho_g / d.rho_e:g}", (d.J_e, d.J_g), textcoords="offset points", xytext=(6, 4), fontsize=8)
     ax.set_xlabel("eigenvector error $J_e$")
@@ -227,7 +242,8 @@ def identify_run(mcap: Path) -> dict[str, Any]:
         "roll_time_constant_s": modes.roll_time_constant_s,
         "spiral_time_constant_s": modes.spiral_time_constant_s,
     }
-    err = {k: (ident[k] - v) / abs(v) for k, v in DESIGN_VALUES.items()}
+    # of the magnitude: + is a faster (roll, spiral) or better damped mode, whatever the eigenvalue's sign
+    err = {k: (abs(ident[k]) - abs(v)) / abs(v) for k, v in DESIGN_VALUES.items()}
     return {
         "run": str(mcap),
         "samples": len(free),
@@ -286,6 +302,7 @@ def main_design_lateral(
                     )
             return 0
         prob, _raw, model_path = load_model(Path(model) if model else None)
+        note = model_path.resolve() == NOTE_MODEL
         if prob.l < prob.n and not as_json:
             print(
                 f"note: {prob.l} measurements for {prob.n} states: only {prob.l} eigenvalues are assigned; "
@@ -296,12 +313,13 @@ def main_design_lateral(
             if as_json:
                 print(json.dumps([design_json(d) for d in sw.designs], indent=2))
             else:
-                print(table1_text(sw.designs))
+                print(table1_text(sw.designs, note=note))
                 for line in sw.report:
                     print(f"search: {line}")
-                _gain_comparison(sw.designs)
+                if note:
+                    _gain_comparison(sw.designs)
             if plot:
-                plot_fig1(sw.designs, Path(plot))
+                plot_fig1(sw.designs, Path(plot), note=note)
             chosen = sw.designs
         else:
             re_ = 1.0 if rho_e is None else rho_e
@@ -313,7 +331,7 @@ def main_design_lateral(
             else:
                 _print_design(d)
             if plot:
-                plot_fig1(sweep(prob).designs, Path(plot))
+                plot_fig1(sweep(prob).designs, Path(plot), note=note)
         if sampled:
             rows = sampled_table(prob, chosen[0], (25.0, 50.0, 100.0, 200.0, 500.0), 675e-6)
             if as_json:
