@@ -268,3 +268,24 @@ def test_a_stopped_error_budget_keeps_the_cases_it_flew(tmp_path: Path) -> None:
     assert len(rows) >= 2 and rows[0]["tag"] == "nominal" and all(r["apogee_km"] for r in rows)
     assert f"runs; their rows are in {partial}" in err
     assert not (out / "error_budget.csv").exists() and not (out / "campaign.json").exists()
+
+
+def test_an_executor_address_that_is_no_dask_scheduler_is_refused_in_seconds(tmp_path: Path) -> None:
+    import socket
+    import threading
+
+    # something listening that is not a scheduler (the dashboard's HTTP port, say): dask's client would wait
+    # for ever on it, whatever its timeout
+    srv = socket.create_server(("127.0.0.1", 0))
+    port = srv.getsockname()[1]
+    conns: list[socket.socket] = []
+    threading.Thread(target=lambda: conns.append(srv.accept()[0]), daemon=True).start()
+    try:
+        r = fswemu("mc", str(MC), "--runs", "1", "--executor", f"dask://127.0.0.1:{port}", "--out", str(tmp_path / "o"),
+                   timeout=60)
+    finally:
+        for c in conns:
+            c.close()
+        srv.close()
+    assert r.returncode == 2 and "not a dask scheduler (no dask handshake in 5 s" in r.stderr
+    assert "runs on" not in r.stderr  # refused before the campaign started

@@ -282,6 +282,38 @@ def jobs(c: Campaign) -> list[Job]:
 # -- executors ---------------------------------------------------------------------------------------
 
 
+def _probe_dask_scheduler(address: str, hostport: str, timeout_s: float = 5.0) -> None:
+    """Refuse an address that is no dask scheduler before dask's client meets it.
+
+    A scheduler greets every connection with its handshake (a little-endian length, then frames); the
+    client, given anything else (the dashboard's HTTP port, say), reads a length out of foreign bytes and
+    waits for ever, whatever its timeout. So: connect, and expect that greeting within ``timeout_s``."""
+    import socket
+    import struct
+
+    host, _, port = hostport.rpartition(":")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s) as s:
+            s.settimeout(timeout_s)
+            head = b""
+            while len(head) < 8:
+                chunk = s.recv(8 - len(head))
+                if not chunk:
+                    break
+                head += chunk
+    except ValueError:
+        raise McError(f"--executor {address}: give dask://HOST:PORT") from None
+    except TimeoutError:
+        head = b""
+    except OSError as exc:
+        raise McError(f"--executor {address}: no dask scheduler there ({exc.strerror or exc})") from None
+    if len(head) < 8 or not 0 < struct.unpack("<Q", head)[0] < 1 << 20:
+        raise McError(
+            f"--executor {address}: something answers there, but not a dask scheduler (no dask handshake in "
+            f"{timeout_s:g} s; a scheduler listens on 8786 by default, its dashboard on 8787)"
+        )
+
+
 def _executor(workers: int, address: str | None) -> tuple[cf.Executor | None, Callable[[], None]]:
     if address:
         try:
@@ -289,6 +321,8 @@ def _executor(workers: int, address: str | None) -> tuple[cf.Executor | None, Ca
         except ImportError:
             raise McError("--executor dask://... needs dask.distributed (pip install 'dask[distributed]')") from None
         target = address.replace("dask://", "tcp://", 1) if address.startswith("dask://") else address
+        if target.startswith("tcp://"):
+            _probe_dask_scheduler(address, target[len("tcp://") :])
         try:
             client = Client(target, timeout=10)
         except OSError as exc:
@@ -747,6 +781,8 @@ def main_mc(
             raise McError(f"--workers {workers}: at least one worker")
         if out is None:
             raise McError("--out DIR is required")
+        if executor and executor.startswith(("dask://", "tcp://")):  # said before anything starts
+            _probe_dask_scheduler(executor, executor.split("://", 1)[1])
         c = load_campaign(scenario, sets, runs=runs, seed=seed, modes=modes)
         if not c.dispersions and not error_budget_only:
             print(f"fswemu mc: note: {scenario} disperses nothing ([mc.dispersions] is empty)", file=sys.stderr)
