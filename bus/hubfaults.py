@@ -195,9 +195,11 @@ class BusFaultEngine:
         self._notice(a, "start", a.start_ns, f"injected {f.describe()}")
         if f.kind == "babble":
             # The whole burst at once: back-to-back frames from the window's start to its end.
-            d = self.model.duration_ns(8, 0)
+            cid = int(f.params["id"])
+            flags = FLAG_EXTENDED if cid > 0x7FF else 0  # an identifier past 11 bits is a 29-bit frame's
+            d = self.model.duration_ns(8, flags)
             n = min(MAX_BABBLE_FRAMES, max(1, f.duration_ns // d))
-            recs = [(a.start_ns + i * d, int(f.params["id"]), 0, bytes(8)) for i in range(n)]
+            recs = [(a.start_ns + i * d, cid, flags, bytes(8)) for i in range(n)]
             a.hits = n
             step = MAX_FRAMES_PER_PACKET  # a packet is one datagram of at most 64 KiB
             for i in range(0, n, step):

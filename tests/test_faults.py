@@ -147,6 +147,17 @@ def test_babble_fills_the_window_with_back_to_back_frames() -> None:
     assert _ids(out[1:]) == [[RATES.frame_id]]
 
 
+def test_a_babble_id_past_11_bits_is_sent_as_29_bit_frames() -> None:
+    from bus.wire import FLAG_EXTENDED
+
+    eng = _engine("babble", id=0x18DAF110)
+    pkt = _packet(1_000_000_000, (RATES, (0.1, 0.2)))
+    out = eng.process(pkt, len(pkt), 2)
+    burst = parse_records(out[0][1], len(out[0][1]))
+    d = BusModel().duration_ns(8, FLAG_EXTENDED)
+    assert all(r[1] == 0x18DAF110 and r[2] & FLAG_EXTENDED for r in burst) and burst[1][0] - burst[0][0] == d
+
+
 def test_a_long_babble_comes_in_packets_that_fit_a_datagram() -> None:
     eng = BusFaultEngine(BusModel())
     eng.add(parse_fault({"kind": "babble", "at_s": 0.0, "duration_s": 2.0}))
@@ -292,6 +303,15 @@ def test_fswemu_inject_at_run_time(tmp_path: Path) -> None:
         stop(run)  # only after a failed assertion: the run ends by itself
     names = [json.loads(d)["name"] for _t, _n, d in iter_topic_data(out / "run.mcap", ["/run/events", "/fsw/events"])]
     assert "injected_drop" in names and "fault_armed" in names and "injected_overrun" in names
+    # what only the run knows, checked from its directory before anything is sent: its schedule's tasks,
+    # its plant's messages, its end (the owner would refuse them too, but only in its log)
+    for args, says in (
+        (["overrun", "--task", "nope", "--extra-us", "10"], "task = 'nope'"),
+        (["stale", "--message", "ROBOT_JOINTS"], "this run's plant does not send ROBOT_JOINTS"),
+        (["drop", "--message", "AIR_RATES", "--at", "100"], "--at 100 s is at or after the run's end (3 s)"),
+    ):
+        r = fswemu("inject", str(out), *args, timeout=30)
+        assert r.returncode == 2 and says in r.stderr, r.stderr
 
 
 def test_a_run_time_overrun_in_lockstep_replays_bit_exact(tmp_path: Path) -> None:

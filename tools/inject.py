@@ -63,6 +63,36 @@ def resolve_channel(arg: str) -> str:
     return arg
 
 
+def check_against_run(raw: dict[str, Any], out: Path, where: str) -> None:
+    """What only the run knows, checked before the fault is sent (the owner would refuse it on its own, but
+    only in its log): the schedule's tasks, the messages its plant sends, the run's end."""
+    try:
+        resolved = json.loads((out / "scenario.resolved.json").read_text())
+    except (OSError, ValueError):
+        return  # an older run directory, or not ours: the hub and the owner still check
+    from bus.schema import validate_section
+    from flight_sw.apps.registry import TASK_NAMES
+    from flight_sw.config import BUS_NODES, EXECUTIVE_SECTION
+    from flight_sw.executive.schedule import load_schedule
+    from sim_plant.process import Plant
+    from tools.scenario import scenario_catalogue
+
+    cat = scenario_catalogue(resolved)
+    ex = validate_section(resolved.get("executive", {}), EXECUTIVE_SECTION, "[executive]")
+    tasks = load_schedule(Path(resolved["scenario"]["dir"]) / ex["schedule"], TASK_NAMES).tasks
+    messages = [m.name for m in cat.messages]
+    signals = {m.name: [x.name for x in m.signals if x.name != "counter"] for m in cat.messages}
+    f = parse_fault(raw, where, messages=messages, signals=signals, nodes=BUS_NODES, tasks=list(tasks))
+    msg = f.params.get("message")
+    if f.owner == "plant" and msg is not None:
+        sent = {sensor.spec.name for sensor in Plant(resolved, cat).sensors}
+        if msg not in sent:
+            raise FaultError(f"{where}: this run's plant does not send {msg} (it sends {', '.join(sorted(sent))})")
+    end_s = float(resolved["run"]["duration_s"])
+    if f.at_ns is not None and f.at_ns / 1e9 >= end_s:
+        raise FaultError(f"{where}: --at {f.at_ns / 1e9:g} s is at or after the run's end ({end_s:g} s)")
+
+
 def fault_table(a: argparse.Namespace) -> dict[str, Any]:
     raw: dict[str, Any] = {"kind": a.kind, "duration_s": a.duration_s}
     if a.at_s is not None:
@@ -90,6 +120,8 @@ def cmd_inject(a: argparse.Namespace) -> int:
         signals = {m.name: [s.name for s in m.signals if s.name != "counter"] for m in cat.messages}
         fault = parse_fault(raw, f"fswemu inject {a.kind}", messages=messages, signals=signals)
         channel = resolve_channel(a.channel)
+        if Path(a.channel).is_dir():
+            check_against_run(raw, Path(a.channel), f"fswemu inject {a.kind}")
     except (FaultError, ValueError) as exc:
         print(f"fswemu inject: {exc}", file=sys.stderr)
         return 2
