@@ -93,6 +93,10 @@ def test_replay_errors(tmp_path: Path) -> None:
 def test_bad_what_if_key_is_refused(lateral_log: Path) -> None:
     r = fswemu("replay", str(lateral_log), "--set", "lateral_law.desing=0.05")
     assert r.returncode == 2 and "desing" in r.stderr
+    # what the recording fixed: accepted and ignored, it reported "bit-exact" for a change it never made
+    for key in ("scenario.duration_s=2", "scenario.mode=realtime", "plant.models=['robot']"):
+        r = fswemu("replay", str(lateral_log), "--set", key)
+        assert r.returncode == 2 and "is the recording's and cannot change" in r.stderr, key
 
 
 def test_export_a_topic_as_csv_and_parquet(lateral_log: Path, tmp_path: Path) -> None:

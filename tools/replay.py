@@ -98,6 +98,10 @@ def _flags(m: dict[str, Any]) -> int:
     )
 
 
+# sections whose keys a replay cannot honour: the recording fixed them (what the plant did, for how long)
+REPLAY_FIXED = frozenset({"scenario", "run", "plant"})
+
+
 def load_recorded(path: Path, sets: Sequence[str] = ()) -> Recorded:
     try:
         return _load_recorded(path, sets)
@@ -119,6 +123,13 @@ def _load_recorded(path: Path, sets: Sequence[str]) -> Recorded:
         from tools.scenario import apply_set
 
         for s in sets:
+            section = s.split("=", 1)[0].strip().split(".")[0]
+            if section in REPLAY_FIXED:
+                raise ReplayError(
+                    f"--set {s.split('=', 1)[0].strip()}: a replay flies the recorded run's inputs; [{section}] "
+                    "(duration, mode, seed, the plant) is the recording's and cannot change (--set a flight-"
+                    "software key: lateral_law.design, executive.lateness_policy, ...)"
+                )
             try:
                 apply_set(resolved, s)
             except ConfigError as exc:
