@@ -248,14 +248,16 @@ def test_the_doc_is_generated_from_the_run(catalogue_run: dict[str, fault_tool.C
     assert "traffic bit-identical" in text
 
 
-@pytest.mark.parametrize("name", [c.name for c in fault_tool.CASES if c.name != "bus_off"])
+@pytest.mark.parametrize("name", [c.name for c in fault_tool.CASES])
 def test_fault_runs_replay_bit_exact(name: str, catalogue_run: dict[str, fault_tool.CaseResult]) -> None:
     # The monitors and the SYNC checks are functions of the frames received: replay must repeat them exactly.
-    # (bus_off of the fsw is the exception: the frames it could not send are not on the bus; docs/faults.md.)
+    # bus_off of the fsw: what it sent while its controller was off never reached the bus, so the log lacks
+    # it; those frames are set aside (by their queue time, inside the logged bus-off window), the rest match.
     mcap = catalogue_run[name].mcap
     r = fswemu("replay", str(mcap), "--json", timeout=300)
     rep = json.loads(r.stdout)
     assert r.returncode == 0 and rep["bit_exact"], rep.get("first_divergence")
+    assert (rep["replayed_while_bus_off"] > 0) == (name == "bus_off")
 
 
 def _digest(mcap: Path) -> list[str]:

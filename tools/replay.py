@@ -84,6 +84,9 @@ class Recorded:
     files_from_disk: set[str] = field(default_factory=set)
     # the recorded run ended on a failure (a process died): its flight software stopped before the end
     failed: bool = False
+    # when the flight software's CAN controller was bus-off (its events): what it sent then never reached
+    # the bus, so the log cannot hold it
+    bus_off: list[tuple[int, int]] = field(default_factory=list)
 
     @property
     def realtime(self) -> bool:
@@ -166,6 +169,16 @@ def _load_recorded(path: Path, sets: Sequence[str]) -> Recorded:
     rec.uplink = sorted(
         (json.loads(data) for _topic, _t, data in iter_topic_data(path, ["/fsw/uplink"])), key=lambda u: u["frame"]
     )
+    start: int | None = None
+    for _topic, t, data in iter_topic_data(path, ["/fsw/events"]):
+        name = json.loads(data).get("name")
+        if name == "bus_off" and start is None:
+            start = t
+        elif name == "bus_restarted" and start is not None:
+            rec.bus_off.append((start, t))
+            start = None
+    if start is not None:
+        rec.bus_off.append((start, 1 << 62))
     if rec.realtime:
         # Which input frames each minor frame consumed (last_seq) and how long each activation took on this
         # host (which moved the executive's clock): what makes a realtime run replayable.
@@ -453,12 +466,20 @@ def compare(rec: Recorded, sent: list[tuple[int, int, int, int, bytes]]) -> dict
     realtime = rec.realtime
     first: dict[str, Any] | None = None
     compared = 0
+    bus_off_dropped = 0
     for name in sorted(set(recorded) | set(replayed)):
         a, b = recorded.get(name, []), replayed.get(name, [])
         n = 0
-        for i in range(max(len(a), len(b))):
-            ra = a[i] if i < len(a) else None
-            rb = b[i] if i < len(b) else None
+        pairs: list[tuple[Frame | None, tuple[int, int, int, int, bytes] | None]]
+        if realtime:
+            # the queue times were this host's clock: occurrence by occurrence
+            pairs = [(a[i] if i < len(a) else None, b[i] if i < len(b) else None) for i in range(max(len(a), len(b)))]
+        else:
+            # lockstep: a frame is known by its simulated queue time, so a frame missing on one side (sent
+            # while the controller was bus-off) does not shift every later one against the other
+            pairs, bus_off_only = _pair_by_queue_time(a, b, rec.bus_off)
+            bus_off_dropped += bus_off_only
+        for ra, rb in pairs:
             if ra is not None and rb is not None:
                 compared += 1
                 # realtime: the queue time was this host's clock; the contents are what must be the same
@@ -480,9 +501,33 @@ def compare(rec: Recorded, sent: list[tuple[int, int, int, int, bytes]]) -> dict
         "log_complete": rec.complete,
         "run_failed": rec.failed,
         "replayed_beyond_log_end": beyond,
+        # sent while the recorded run's controller was bus-off: the hub dropped them, the log cannot have them
+        "replayed_while_bus_off": bus_off_dropped,
         "mode": rec.resolved["run"]["mode"],
         "compared": "bytes" if realtime else "bytes and queue times",
     }
+
+
+def _pair_by_queue_time(
+    a: list[Frame], b: list[tuple[int, int, int, int, bytes]], bus_off: list[tuple[int, int]]
+) -> tuple[list[tuple[Frame | None, tuple[int, int, int, int, bytes] | None]], int]:
+    """Recorded and replayed frames of one message paired by queue time (in order within one time); and how
+    many replayed ones fell in a bus-off window with nothing recorded there (not a divergence)."""
+    by_tq: dict[int, list[Frame]] = {}
+    for f in a:
+        by_tq.setdefault(f.tq_ns, []).append(f)
+    pairs: list[tuple[Frame | None, tuple[int, int, int, int, bytes] | None]] = []
+    dropped = 0
+    for s in b:
+        got = by_tq.get(s[1])
+        if got:
+            pairs.append((got.pop(0), s))
+        elif any(t0 <= s[1] < t1 for t0, t1 in bus_off):
+            dropped += 1
+        else:
+            pairs.append((None, s))
+    pairs += [(f, None) for fs in by_tq.values() for f in fs]
+    return pairs, dropped
 
 
 def _divergence(
@@ -524,6 +569,11 @@ def _text(rep: dict[str, Any], path: str) -> str:
         cut = (
             f"\n  {why}: compared up to its last recorded minor frame; "
             f"{rep['replayed_beyond_log_end']} replayed frame(s) after it not compared"
+        )
+    if rep.get("replayed_while_bus_off"):
+        cut += (
+            f"\n  {rep['replayed_while_bus_off']} replayed frame(s) sent while the recorded run's CAN controller "
+            "was bus-off (never on the bus): not compared"
         )
     if rep["bit_exact"]:
         return (
