@@ -120,7 +120,9 @@ def scaled() -> dict[float, dict[str, int]]:
 def test_emulated_overruns_are_reproducible(scaled: dict[float, dict[str, int]]) -> None:
     again = _counts(["executive.cpu_scale=20"])
     assert again == scaled[20]
-    assert scaled[20]["target_budget_overruns"] > 0
+    # at K = 20 every activation of the tasks whose 20x cost exceeds the budget overruns, and no other: robot_joint
+    # (500 Hz), lateral_law (100), attitude_ref (25), mavlink (10), housekeeping (1) over 10 s; guidance fits
+    assert scaled[20]["target_budget_overruns"] == 10 * (500 + 100 + 25 + 10 + 1)
 
 
 def test_emulated_overruns_never_fall_as_the_computer_slows(scaled: dict[float, dict[str, int]]) -> None:
