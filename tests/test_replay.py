@@ -110,6 +110,8 @@ def test_export_a_topic_as_csv_and_parquet(lateral_log: Path, tmp_path: Path) ->
     out = tmp_path / "truth.csv"
     r = fswemu("export", str(lateral_log), "--topic", "/plant/aircraft/truth", str(out))
     assert r.returncode == 0, r.stderr
+    piped = fswemu("export", str(lateral_log), "--topic", "/plant/aircraft/truth", "-")  # to standard output
+    assert piped.returncode == 0 and piped.stdout == out.read_text() and not (Path.cwd() / "-").exists()
     with out.open() as f:
         table = list(csv.DictReader(f))
     assert len(table) == n

@@ -65,6 +65,16 @@ def main_export(mcap: str, topic: str, out: str, fmt: str) -> int:
     except ExportError as exc:
         print(f"fswemu export: {exc}", file=sys.stderr)
         return 2
+    if out == "-":  # a pipe: CSV on standard output (`fswemu export RUN --topic T - | head`)
+        if fmt == "parquet":
+            print("fswemu export: Parquet is a file format: give OUT a file name, or --csv for -", file=sys.stderr)
+            return 2
+        w = csv.DictWriter(sys.stdout, fieldnames=cols, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(data)
+        sys.stdout.flush()
+        print(f"-: {len(data)} rows x {len(cols)} columns of {topic} (csv)", file=sys.stderr)
+        return 0
     dst = Path(out)
     try:
         if fmt == "parquet":
@@ -81,5 +91,6 @@ def main_export(mcap: str, topic: str, out: str, fmt: str) -> int:
     except OSError as exc:
         print(f"fswemu export: {dst}: {exc.strerror or exc}", file=sys.stderr)
         return 2
-    print(f"{dst}: {len(data)} rows x {len(cols)} columns of {topic} ({fmt})", file=sys.stderr)
+    note = " (the topic has no messages in this log: a header only)" if not data else ""
+    print(f"{dst}: {len(data)} rows x {len(cols)} columns of {topic} ({fmt}){note}", file=sys.stderr)
     return 0
