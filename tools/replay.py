@@ -45,6 +45,7 @@ from bus.wire import (
     PKT_FRAMES,
     PLANT_NODE_ID,
 )
+from flight_sw.executive.task import EVENT_INFO
 from tools.flightfiles import as_recorded, attach_flight_files, from_recording, touched_sections
 from tools.runlog.reader import iter_topic_data, log_error_text, read_attachments, read_summary
 
@@ -365,6 +366,15 @@ def replay(
     if logger is not None:
         hello = as_recorded(fsw.hello(ex.task_names, rec.resolved["run"]["mode"]), renames)  # not the temp copies
         tel.put(pack_json(REC_HELLO, 0, {**hello, "replay": True}))
+        # the replay's log starts as a run's does, and says what it is
+        ex.event(
+            EVENT_INFO,
+            "executive_start",
+            f"executive started (replay of a recorded {rec.resolved['run']['mode']} run): "
+            f"{fsw.schedule.minor_frame_hz:g} Hz minor frame, {len(ex.task_names)} tasks "
+            f"({', '.join(ex.task_names)}), lateness policy {fsw.config.policy.kind}",
+            t_ns=0,
+        )
         logger.attach("scenario.resolved.json", json.dumps(rec.resolved, indent=1).encode(), "application/json")
         logger.attach("catalogue.dbc", rec.catalogue.text, "text/plain")
         for name, data, media in files:  # what this replay flew: its log replays the same way
