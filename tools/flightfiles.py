@@ -87,8 +87,11 @@ def from_recording(
         return str(p)
 
     if "executive" not in keep_disk and "schedule.toml" in atts:
+        from flight_sw.config import EXECUTIVE_SECTION
+
         ex = r.setdefault("executive", {})
-        ex["schedule"] = put("schedule.toml", atts["schedule.toml"], base / str(ex.get("schedule", "")))
+        named = ex.get("schedule") or EXECUTIVE_SECTION["schedule"].default
+        ex["schedule"] = put("schedule.toml", atts["schedule.toml"], base / str(named))
     for section in ("guidance", "attitude_ref"):
         att = f"{section}.mission.toml"
         sec = r.get(section)
