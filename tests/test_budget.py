@@ -262,7 +262,8 @@ def test_rate_group_slips_count_every_phase_and_realtime_jitter_is_no_slip() -> 
     assert tol == 200.0  # 10 % of the minor frame
     g = _rate_groups(run, tol)["1 Hz"]
     assert g["skipped_releases"] == 2 and g["late_releases"] == 1 and g["slips"] == 3
-    assert _rate_groups(run, late_tolerance_us(run, {"frame": {"late_us": 1.0}}))["1 Hz"]["late_releases"] == 4  # 6 releases, 2 of them skipped
+    strict = _rate_groups(run, late_tolerance_us(run, {"frame": {"late_us": 1.0}}))["1 Hz"]
+    assert strict["late_releases"] == 4  # 6 releases, 2 of them skipped
 
 
 def test_a_skip_decided_near_the_end_gives_up_only_frames_that_exist() -> None:
