@@ -402,3 +402,21 @@ def test_a_replay_log_diffs_against_its_recording_like_a_run(lateral_log: Path, 
     # no runner summary in a replay's log: timing and counters are counted from the log itself
     assert d["timing"] and all(row["a"] and row["b"] for row in d["timing"].values())
     assert d["timing"]["lateral_law"]["b"]["activations"] == 2000
+
+
+def test_lockstep_frames_pair_by_queue_time_then_in_order() -> None:
+    from tools.replay import Frame, _pair_by_queue_time
+
+    def rec(tq: int, seq: int) -> Frame:
+        return Frame(tq + 100, tq, seq, 0x200, 0, bytes([seq]), "fsw", "ACCEL_CMD")
+
+    recorded = [rec(0, 0), rec(10, 1), rec(40, 4)]  # nothing at 20 and 30: the controller was bus-off
+    replayed = [(k, tq, 0x200, 0, b"") for k, tq in enumerate((0, 10, 20, 30, 40))]
+    pairs, dropped = _pair_by_queue_time(recorded, replayed, [(20, 35)])
+    assert dropped == 2 and [(a.tq_ns if a else None, b[1] if b else None) for a, b in pairs] == [
+        (0, 0), (10, 10), (40, 40)
+    ]
+    # a what-if that moves the timing: no queue time pairs, so the frames pair in order (a queue-time
+    # divergence each), not as one missing and one extra frame each
+    pairs, dropped = _pair_by_queue_time(recorded, [(k, tq + 1, 0x200, 0, b"") for k, tq in enumerate((0, 10, 40))], [])
+    assert dropped == 0 and [(a.tq_ns, b[1]) for a, b in pairs if a and b] == [(0, 1), (10, 11), (40, 41)]

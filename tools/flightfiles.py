@@ -138,6 +138,13 @@ def _lateral_from_recording(
     ll["gains"] = put(f"flown/{original.name}", flown, original)
 
 
+def recorded_text(text: str, renames: dict[str, str]) -> str:
+    """A message naming a temporary copy names the file the run read instead (an error from building)."""
+    for tmp in sorted(renames, key=len, reverse=True):
+        text = text.replace(tmp, f"{renames[tmp]} (the log's copy)")
+    return text
+
+
 def as_recorded(obj: Any, renames: dict[str, str]) -> Any:
     """``obj`` (JSON-like) with every path ``from_recording`` wrote replaced by the path the run read."""
     if isinstance(obj, str):

@@ -46,7 +46,7 @@ from bus.wire import (
     PLANT_NODE_ID,
 )
 from flight_sw.executive.task import EVENT_INFO
-from tools.flightfiles import as_recorded, attach_flight_files, from_recording, touched_sections
+from tools.flightfiles import as_recorded, attach_flight_files, from_recording, recorded_text, touched_sections
 from tools.runlog.reader import iter_topic_data, log_error_text, read_attachments, read_summary
 
 
@@ -319,7 +319,7 @@ def replay(
         try:
             fsw = build_flight_software(resolved, rec.catalogue)
         except (ConfigError, ValueError) as exc:
-            raise ReplayError(str(exc)) from None
+            raise ReplayError(recorded_text(str(exc), renames)) from None
         files: list[tuple[str, bytes, str]] = []
         attach_flight_files(lambda name, data, media: files.append((name, data, media)), fsw)
     sent: list[tuple[int, int, int, int, bytes]] = []
@@ -528,6 +528,7 @@ def _pair_by_queue_time(
         by_tq.setdefault(f.tq_ns, []).append(f)
     pairs: list[tuple[Frame | None, tuple[int, int, int, int, bytes] | None]] = []
     dropped = 0
+    unmatched: list[tuple[int, int, int, int, bytes]] = []
     for s in b:
         got = by_tq.get(s[1])
         if got:
@@ -535,8 +536,12 @@ def _pair_by_queue_time(
         elif any(t0 <= s[1] < t1 for t0, t1 in bus_off):
             dropped += 1
         else:
-            pairs.append((None, s))
-    pairs += [(f, None) for fs in by_tq.values() for f in fs]
+            unmatched.append(s)
+    # what no queue time pairs (a what-if that moves the timing) pairs in order, as a divergence of its queue
+    # time, not as a frame missing on one side and one extra on the other
+    left = sorted((f for fs in by_tq.values() for f in fs), key=lambda f: f.seq)
+    for i in range(max(len(left), len(unmatched))):
+        pairs.append((left[i] if i < len(left) else None, unmatched[i] if i < len(unmatched) else None))
     return pairs, dropped
 
 
