@@ -6,7 +6,8 @@ sequence number, sender, bytes), the resolved scenario, the schedule and the cat
 rebuilds the packets the flight software received (the plant's frames, in sequence order, one packet per run
 of consecutive sequence numbers, as the hub forwarded them), feeds them to the same executive behind the same
 lockstep barrier the process uses, and compares what it sends with what the recorded flight software sent:
-message by message, occurrence by occurrence, every byte and the queue time. No plant, no hub.
+message by message, each frame with the recorded one of the same queue time (what is left, and realtime runs,
+in order), every byte and the queue time. No plant, no hub.
 
 ``--set KEY=VALUE`` changes the configuration (other gains, guidance mode, shaper): a what-if on the same
 inputs, and the report says where the outputs first differ. A salvaged crash log replays up to its end
@@ -452,7 +453,8 @@ def _packet_last_seq(pkt: bytes) -> int:
 
 
 def compare(rec: Recorded, sent: list[tuple[int, int, int, int, bytes]]) -> dict[str, Any]:
-    """Per message, occurrence by occurrence: bytes and queue time; the first divergence in time order."""
+    """Per message, frame by frame (paired by queue time in lockstep, in order otherwise): bytes and queue
+    time; the first divergence in time order."""
     cat = rec.catalogue
     by_key = {(m.frame_id, m.is_extended): m for m in cat.messages}
     fsw_frames = rec.fsw
