@@ -22,6 +22,7 @@ import can
 from can import BusABC, CanInitializationError, CanOperationError, Message
 
 from bus.node import BusConnectionError, BusNode
+from bus.timing import FD_LENGTHS
 from bus.wire import (
     FLAG_BRS,
     FLAG_ERROR,
@@ -136,6 +137,8 @@ class FswemuBus(BusABC):
             raise CanOperationError(
                 f"{len(data)} data bytes: at most {limit} in a {'CAN FD' if msg.is_fd else 'classic'} frame"
             )
+        if msg.is_fd and len(data) not in FD_LENGTHS:
+            raise CanOperationError(f"{len(data)} data bytes: a CAN FD frame carries one of {FD_LENGTHS}")
         try:
             self._sock.setblocking(True)
             if timeout is not None:

@@ -462,6 +462,10 @@ class Hub:
             msg = req.get("message")
             if not isinstance(msg, dict):
                 raise WireError("broadcast needs a 'message' object")
+            if msg.get("op") == "start":
+                # a run starts its simulated time at 0: a bus that carried one before must not carry its
+                # "free at" time over (the next run's first SYNC would wait behind the last run's end)
+                self.model.restart()
             pkt = pack_json(PKT_CONTROL, msg)
             for x in list(self.clients.values()):
                 if x is not c and x.role:

@@ -57,6 +57,11 @@ class BusModel:
         self._durations: dict[tuple[int, int], int] = {}
         self._by_key: dict[int, int] = {}  # (length << 8 | flags) -> duration, for the packet path
 
+    def restart(self) -> None:
+        """A new run on this bus: its simulated time starts at 0 again, and so do its statistics."""
+        self.free_at_ns = 0
+        self.stats = BusStats()
+
     def duration_ns(self, length: int, flags: int) -> int:
         key = (length, flags & (FLAG_EXTENDED | FLAG_FD | FLAG_BRS))
         d = self._durations.get(key)
@@ -131,7 +136,10 @@ class BusModel:
                 prev_arb = arb
                 d = durations.get((length << 8) | flags)
                 if d is None:
-                    d = durations[(length << 8) | flags] = self.duration_ns(length, flags)
+                    try:
+                        d = durations[(length << 8) | flags] = self.duration_ns(length, flags)
+                    except ValueError:  # no such frame (a 9-byte CAN FD frame): the packet is malformed
+                        return -1
                 free_at = (tq if tq > free_at else free_at) + d
                 busy += d
                 s = (s + 1) & 0xFFFFFFFF

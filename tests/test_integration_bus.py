@@ -133,6 +133,22 @@ def test_python_can_round_trip_through_the_hub(hub: tuple[Path, subprocess.Popen
         assert a.recv(timeout=0.2) is None  # no echo unless receive_own_messages
 
 
+def test_a_frame_no_can_controller_could_send_is_refused_and_never_stops_the_hub(
+    hub: tuple[Path, subprocess.Popen[str]],
+) -> None:
+    from bus.wire import FLAG_FD, TQ_NOW, pack_frames
+
+    path, proc = hub
+    with can.Bus(interface="fswemu", channel=str(path)) as a, can.Bus(interface="fswemu", channel=str(path)) as b:
+        with pytest.raises(can.CanOperationError, match="a CAN FD frame carries one of"):
+            a.send(can.Message(arbitration_id=0x10, data=bytes(9), is_fd=True))
+        # the same frame past the plugin, straight on the hub's socket: dropped as malformed, the hub serves on
+        a._sock.send(pack_frames(a._node.node_id, [(TQ_NOW, 0x10, FLAG_FD, bytes(9))]))  # type: ignore[attr-defined]
+        a.send(can.Message(arbitration_id=0x200, data=bytes(8), is_extended_id=False))
+        m = b.recv(timeout=5)
+        assert m is not None and m.arbitration_id == 0x200 and proc.poll() is None
+
+
 def test_cantools_monitor_attaches_to_a_running_bus(tmp_path: Path, hub: tuple[Path, subprocess.Popen[str]]) -> None:
     path, _ = hub
     cantools_bin = shutil.which("cantools", path=str(Path(sys.executable).parent))
@@ -192,3 +208,34 @@ def test_salvage_of_a_log_cut_mid_run(tmp_path: Path, lateral_run: Path) -> None
     assert "scenario.toml" in info2["attachments"]
     r3 = fswemu("salvage", str(REPO / "README.md"), str(tmp_path / "x.mcap"))
     assert r3.returncode == 2 and "README.md" in r3.stderr
+
+
+def test_runs_one_after_another_on_one_hub_are_the_same_run(
+    tmp_path: Path, hub: tuple[Path, subprocess.Popen[str]]
+) -> None:
+    # a hub serves run after run: each starts its simulated time at 0, so the same scenario and seed give the
+    # same bus traffic on it as on a hub of its own (the second run's SYNC waited behind the first's end)
+    path, _proc = hub
+    traffic = []
+    for k in range(2):
+        out = tmp_path / f"run{k}"
+        r = fswemu("run", str(LATERAL), "--out", str(out), "--duration", "2", "--channel", str(path), "-q")
+        assert r.returncode == 0, r.stderr
+        frames = [json.loads(d) for _t, _l, d in iter_messages(out / "run.mcap", ["/can/frames"])]
+        traffic.append([(f["t_ns"], f["id"], f["data"]) for f in frames])
+    assert traffic[0] and traffic[1] == traffic[0]
+    assert traffic[1][0][0] == 135_000  # the first SYNC at the end of its own 135 µs on the wire
+
+
+def test_a_second_run_on_a_busy_hub_is_refused(tmp_path: Path, hub: tuple[Path, subprocess.Popen[str]]) -> None:
+    path, _proc = hub
+    first = start_fswemu("run", str(LATERAL), "--out", str(tmp_path / "a"), "--duration", "600", "--channel", str(path),
+                         "-q")
+    try:
+        wait_for(lambda: (tmp_path / "a" / "run.json").exists(), 30, "the first run to start")
+        time.sleep(1.0)
+        r = fswemu("run", str(LATERAL), "--out", str(tmp_path / "b"), "--duration", "2", "--channel", str(path), "-q",
+                   timeout=60)
+        assert r.returncode == 1 and "already carries a run" in r.stderr and "one run per bus" in r.stderr
+    finally:
+        stop(first)

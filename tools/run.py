@@ -281,6 +281,13 @@ class Runner:
                 monitor = BusNode(channel, "logger", role="monitor")
             except BusConnectionError as exc:
                 raise RunError(str(exc)) from None
+            busy = sorted(n for n in monitor.nodes.values() if n in ("fsw", "plant"))
+            if busy:
+                # one run per bus: a second one would take the first's nodes for its own, and log their traffic
+                raise RunError(
+                    f"the bus at {channel} already carries a run (its {' and '.join(busy)} are on it): one run "
+                    "per bus; wait for it to end, or start another hub"
+                )
             monitor.sock.setblocking(False)
             tele_path = str(rundir / "telemetry.sock")
             tele_listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
