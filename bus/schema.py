@@ -56,6 +56,15 @@ def _kind_ok(kind: str, v: Any) -> tuple[bool, Any]:
     raise ValueError(f"unknown field kind {kind}")
 
 
+def config_number(v: Any, where: str, minimum: float | None = None) -> float:
+    """A finite number from a configuration table (``where`` names the key), at least ``minimum``."""
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise ConfigError(f"{where} = {v!r} must be a finite number")
+    if minimum is not None and v < minimum:
+        raise ConfigError(f"{where} = {v!r} must be at least {minimum:g}")
+    return float(v)
+
+
 def suggest(name: str, known: list[str] | tuple[str, ...]) -> str:
     close = difflib.get_close_matches(name, list(known), n=1, cutoff=0.6)
     return f" (did you mean {close[0]!r}?)" if close else ""

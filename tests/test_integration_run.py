@@ -182,6 +182,10 @@ def test_sigterm_of_the_runner_closes_the_log_and_writes_the_summary(tmp_path: P
         (["--duration", "0"], "duration_s"),
         (["--set", "bus.offsets_ms.AIR_RATES=50"], "[bus] offsets_ms.AIR_RATES = 50: offset 50 ms must be"),
         (["--set", "bus.periods_ms.NOPE=10"], "[bus] periods_ms: no message NOPE in catalogue.dbc"),
+        (["--set", "aircraft.noise_std.p=abc"], "[aircraft] noise_std.p = 'abc' must be a finite number"),
+        (["--set", "aircraft.bias.p=nan"], "[aircraft] bias.p = nan must be a finite number"),
+        (["--set", "aircraft.x0=[nan, 0, 0, 0]"], "[aircraft] x0[0] = nan must be a finite number"),
+        (["--set", "aircraft.noise_std.p=-1"], "[aircraft] noise_std.p = -1 must be at least 0"),
     ],
 )
 def test_bad_input_gives_a_short_error_and_no_traceback(tmp_path: Path, args: list[str], expect: str) -> None:

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from bus.schema import ConfigError, Field, validate_section
+from bus.schema import ConfigError, Field, config_number, validate_section
 from sim_plant.aircraft.pilot import AXES, SHAPES, PilotInput, pilot_command
 from sim_plant.linear import LinearZoh
 from sim_plant.model import PlantModel
@@ -88,16 +88,17 @@ class LateralAircraft(PlantModel):
         x0 = cfg["x0"]
         if len(x0) != 4:
             raise ConfigError(f"[aircraft] x0 = {x0!r} must have 4 entries [beta, p, r, phi]")
-        self.x0 = [float(v) for v in x0]
+        self.x0 = [config_number(v, f"[aircraft] x0[{i}]") for i, v in enumerate(x0)]
         self.u = (0.0, 0.0)
         self.pilot = tuple(
             PilotInput(**validate_section(p, PILOT, f"[[aircraft.pilot]] #{i}")) for i, p in enumerate(cfg["pilot"])
         )
         noise_on = cfg["noise"]
         for key in ("noise_std", "bias"):
-            for k in cfg[key]:
+            for k, v in cfg[key].items():
                 if k not in SENSED:
                     raise ConfigError(f"[aircraft] {key}.{k}: unknown sensed quantity (known: {', '.join(SENSED)})")
+                config_number(v, f"[aircraft] {key}.{k}", 0.0 if key == "noise_std" else None)
         streams = seed_seq.spawn(len(SENSED))
         self.channels = [
             SensorChannel(

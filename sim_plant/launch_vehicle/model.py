@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from bus.schema import ConfigError, Field
+from bus.schema import ConfigError, Field, config_number
 from sim_plant.launch_vehicle import atmosphere
 from sim_plant.launch_vehicle.data import DEFAULT_DATA, Vehicle, load_vehicle
 from sim_plant.launch_vehicle.earth import (
@@ -249,9 +249,10 @@ class LaunchVehicle(PlantModel):
         self.euler_below_ns = 1_000_000
         # -- navigation errors -------------------------------------------------------------------
         for key in ("noise_std", "bias"):
-            for q in cfg[key]:
+            for q, v in cfg[key].items():
                 if q not in SENSED:
                     raise ConfigError(f"[launch_vehicle] {key}.{q}: unknown quantity (known: {', '.join(SENSED)})")
+                config_number(v, f"[launch_vehicle] {key}.{q}", 0.0 if key == "noise_std" else None)
         streams = seed_seq.spawn(len(SENSED))
         self.channels = tuple(
             SensorChannel(
