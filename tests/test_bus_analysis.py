@@ -272,6 +272,11 @@ def test_cli_entry_exit_status_and_json(capsys: pytest.CaptureFixture[str], tmp_
         ):
             assert key in m
     assert d["bitrate"] == 1_000_000 and d["messages"]["SYNC"]["period_ms"] == 10
+    assert d["ready_bounded"] is True and d["ready_us"] == 675
+    # a bus too slow for its traffic: no bound on when the inputs are in, said as such (it printed "0 µs")
+    assert main_bus_analyze(str(SCENARIOS / "lateral.toml"), as_json=True, bitrate=10_000) == 1
+    slow = json.loads(capsys.readouterr().out)
+    assert slow["ready_bounded"] is False and slow["ready_us"] is None
     assert main_bus_analyze(str(SCENARIOS / "robot.toml"), as_json=False, period_scale=0.5) == 1
     assert "MISS" in capsys.readouterr().out
     assert main_bus_analyze(None, as_json=True) in (0, 1)

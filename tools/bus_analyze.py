@@ -279,6 +279,7 @@ class _Outcome:
     ready_ns: int  # the flight software's inputs are in at most this long after the tick
     tick_ns: int | None
     lateness: list[int] | None  # None: the CPU's cost exceeds the minor frames
+    ready_bounded: bool = True  # False: a plant frame has no response-time bound, so neither has ready_ns
 
 
 def _frame_ns(spec: MessageSpec, fd: bool, bitrate: int, data_bitrate: int) -> int:
@@ -338,6 +339,7 @@ def _run(
     tick = None if tr.tick_ns is None else max(1, round(tr.tick_ns * scale))
     lateness = _lateness(tr.frame_cost_ns, tick) if tick is not None else []
     ready = 0
+    bounded = True
     for _ in range(100):
         timings = _timings(tr, scale, fd, bitrate, data_bitrate, ready, lateness)
         res = analyse_bus(timings, bitrate=bitrate, data_bitrate=data_bitrate, errors=errors, stop_at_miss=stop_at_miss)
@@ -345,12 +347,13 @@ def _run(
             break
         plant = [r.wcrt_ns for r in res.results if r.sender == "PLANT"]
         if any(r is None for r in plant):
+            bounded = False
             break  # no bound on the plant's frames, so none on when the inputs are in
         new = max((r for r in plant if r is not None), default=0)
         if new <= ready:
             break
         ready = new
-    return _Outcome(res, timings, ready, tick, lateness)
+    return _Outcome(res, timings, ready, tick, lateness, bounded)
 
 
 def _schedulable(o: _Outcome) -> bool:
@@ -556,7 +559,9 @@ def analyze_traffic(
         "load_pct": round(100 * o.analysis.load, 4),
         "schedulable": all(m["schedulable"] for m in messages.values()),
         "worst_slack_us": min((m["slack_us"] for m in messages.values() if m["slack_us"] is not None), default=None),
-        "ready_us": _us(o.ready_ns) if o.tick_ns is not None else None,
+        # null when there is no bound: a plant frame misses its deadline, so the inputs may never be in
+        "ready_us": _us(o.ready_ns) if o.tick_ns is not None and o.ready_bounded else None,
+        "ready_bounded": o.ready_bounded if o.tick_ns is not None else None,
         # The hub's packet order is the arbitration order while nothing is left waiting at the next tick.
         "hub_order_ok": None if rounds is None else rounds.fits,
         "lockstep": lockstep,
@@ -634,6 +639,8 @@ def format_table(d: dict[str, Any]) -> str:
     lines.append(f"bus load {d['load_pct']:.3f} %; classic analysis: {verdict}")
     if d.get("ready_us") is not None:
         lines.append(f"flight-software inputs in at most {d['ready_us']:g} µs after the tick")
+    elif d.get("ready_bounded") is False:
+        lines.append("flight-software inputs: NO BOUND (a plant frame misses its deadline, so they may never be in)")
     bd = d.get("breakdown")
     if bd:
         if bd["period_scale"] is None:
