@@ -311,3 +311,12 @@ def test_words_that_are_not_toml_stay_strings(word: str) -> None:
 def test_toml_scalars_parse(v: Any) -> None:
     text = ("true" if v else "false") if isinstance(v, bool) else repr(v)
     assert parse_value(text) == v
+
+
+def test_a_missing_default_schedule_says_it_is_the_default(tmp_path: Path) -> None:
+    # a scenario of its own folder, no [executive]: the schedule path is the default's, not one the user wrote
+    p = tmp_path / "mine.toml"
+    p.write_text('[scenario]\nname = "mine"\nduration_s = 1.0\n[plant]\nmodels = ["aircraft"]\n')
+    with pytest.raises(ConfigError) as exc:
+        load_scenario(p)
+    assert "schedule table not found (the default [executive] schedule = '../schedules/lateral.toml'" in str(exc.value)

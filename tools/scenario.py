@@ -243,7 +243,16 @@ def resolve(raw: dict[str, Any], p: Path) -> dict[str, Any]:
         if isinstance(v, bool) or not isinstance(v, int | float) or v < 0:
             raise ConfigError(f"[bus] offsets_ms.{k} = {v!r} must be a non-negative number of ms")
     ex = validate_section(raw.get("executive", {}), EXECUTIVE_SECTION, "[executive]")
-    schedule = load_schedule(display_path(base / ex["schedule"]), TASK_NAMES)
+    try:
+        schedule = load_schedule(display_path(base / ex["schedule"]), TASK_NAMES)
+    except ConfigError as exc:
+        if "schedule" in (raw.get("executive") or {}):
+            raise
+        # the user never wrote that path: say where it came from
+        raise ConfigError(
+            f"{exc} (the default [executive] schedule = {ex['schedule']!r}, relative to the scenario's folder: "
+            "give the scenario an [executive] schedule)"
+        ) from None
     tick_ns = schedule.minor_period_ns
     n_ticks = math.floor(scen["duration_s"] * 1e9 / tick_ns + 1e-9)
     if n_ticks < 1:
