@@ -572,8 +572,13 @@ def run_hub(
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
     if ready_fd is not None:
-        os.write(ready_fd, b"ready\n")
-        os.close(ready_fd)
+        try:
+            os.write(ready_fd, b"ready\n")
+        except BrokenPipeError:  # the run that started this hub gave up waiting for it: nobody will come
+            hub._close_all()
+            raise HubError("the run that started this hub stopped waiting for it; not serving") from None
+        finally:
+            os.close(ready_fd)
     if on_ready is not None:
         on_ready()
     hub.serve_forever()

@@ -48,6 +48,9 @@ NO_PROGRESS_TIMEOUT_S = 60.0
 CHILD_GRACE_S = 2.0
 
 
+HUB_START_TIMEOUT_S = 30.0
+
+
 class _Terminated(Exception):
     """SIGTERM or SIGHUP reached the runner: the run stops as on Ctrl-C (the signal's name)."""
 
@@ -273,10 +276,13 @@ class Runner:
                     pass_fds=(w_fd,),
                 )
                 os.close(w_fd)
-                ready = _read_with_timeout(r_fd, 10.0)
+                # generous: on a loaded machine (a test suite and a compiler beside it) the hub's start-up,
+                # imports and the compiled-build check, has been seen to take over 10 s
+                ready = _read_with_timeout(r_fd, HUB_START_TIMEOUT_S)
                 os.close(r_fd)
                 if b"ready" not in ready:
-                    raise RunError(f"the bus hub did not start: {self.children['hub'].stderr_tail()}")
+                    why = self.children["hub"].stderr_tail() or f"not ready within {HUB_START_TIMEOUT_S:g} s"
+                    raise RunError(f"the bus hub did not start: {why}")
             try:
                 monitor = BusNode(channel, "logger", role="monitor")
             except BusConnectionError as exc:
