@@ -291,7 +291,7 @@ def _start_run(out: Path, *args: str) -> subprocess.Popen[str]:
 
 def test_fswemu_inject_at_run_time(tmp_path: Path) -> None:
     out = tmp_path / "rt"
-    run = _start_run(out, "--mode", "realtime", "--duration", "3")
+    run = _start_run(out, "--mode", "realtime", "--duration", "8")
     try:
         inj = fswemu("inject", str(out), "drop", "--message", "AIR_RATES", "--duration", "0.2", timeout=30)
         assert inj.returncode == 0, inj.stderr
@@ -310,7 +310,7 @@ def test_fswemu_inject_at_run_time(tmp_path: Path) -> None:
     for args, says in (
         (["overrun", "--task", "nope", "--extra-us", "10"], "task = 'nope'"),
         (["stale", "--message", "ROBOT_JOINTS"], "this run's plant does not send ROBOT_JOINTS"),
-        (["drop", "--message", "AIR_RATES", "--at", "100"], "--at 100 s is at or after the run's end (3 s)"),
+        (["drop", "--message", "AIR_RATES", "--at", "100"], "--at 100 s is at or after the run's end (8 s)"),
     ):
         r = fswemu("inject", str(out), *args, timeout=30)
         assert r.returncode == 2 and says in r.stderr, r.stderr
