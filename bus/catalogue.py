@@ -206,12 +206,16 @@ def load_catalogue(
     *,
     period_overrides_ms: dict[str, float] | None = None,
     offsets_ms: dict[str, float] | None = None,
+    text: bytes | None = None,
 ) -> Catalogue:
     """Load and validate the DBC. ``period_overrides_ms`` replaces cycle times, ``offsets_ms`` sets release
-    offsets within the period (scenario ``[bus]``; DBC attribute GenMsgStartDelayTime otherwise)."""
+    offsets within the period (scenario ``[bus]``; DBC attribute GenMsgStartDelayTime otherwise).
+
+    ``text``: the DBC's content, already read (a log's attachment); ``path`` then only names it in errors."""
     p = Path(path) if path is not None else DEFAULT_DBC
     try:
-        text = p.read_bytes()
+        if text is None:
+            text = p.read_bytes()
         db = cantools.database.load_string(text.decode("utf-8"), database_format="dbc", strict=True)
     except FileNotFoundError:
         raise CatalogueError(f"{p}: catalogue file not found") from None

@@ -186,6 +186,8 @@ def test_sigterm_of_the_runner_closes_the_log_and_writes_the_summary(tmp_path: P
         (["--set", "aircraft.bias.p=nan"], "[aircraft] bias.p = nan must be a finite number"),
         (["--set", "aircraft.x0=[nan, 0, 0, 0]"], "[aircraft] x0[0] = nan must be a finite number"),
         (["--set", "aircraft.noise_std.p=-1"], "[aircraft] noise_std.p = -1 must be at least 0"),
+        (["--channel", "/nonexistent/bus.sock"], "--channel /nonexistent/bus.sock: no bus there"),
+        (["--channel", str(REPO / "pyproject.toml")], "pyproject.toml: not a bus socket"),
     ],
 )
 def test_bad_input_gives_a_short_error_and_no_traceback(tmp_path: Path, args: list[str], expect: str) -> None:

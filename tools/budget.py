@@ -267,19 +267,14 @@ def analysed_bounds(run: RunData) -> tuple[dict[str, float], str | None]:
         return {}, "the log has no catalogue.dbc attachment"
     import tempfile
 
-    from bus.catalogue import load_catalogue
     from bus.schema import ConfigError
     from tools.bus_analyze import analyze_scenario
-    from tools.flightfiles import from_recording
+    from tools.flightfiles import from_recording, recorded_catalogue
 
     with tempfile.TemporaryDirectory(prefix="fswemu-budget-") as tmp:
         try:
-            dbc = Path(tmp) / "catalogue.dbc"
-            dbc.write_bytes(run.attachments["catalogue.dbc"])
             resolved, _ = from_recording(run.resolved, run.attachments, set(), Path(tmp))
-            resolved["bus"] = {**resolved["bus"], "dbc": str(dbc)}
-            bus = resolved["bus"]
-            cat = load_catalogue(dbc, period_overrides_ms=bus.get("periods_ms"), offsets_ms=bus.get("offsets_ms"))
+            cat = recorded_catalogue(resolved, run.attachments, run.path)
             res = analyze_scenario(resolved, cat)
         except (ConfigError, ValueError, KeyError, OSError) as exc:
             return {}, f"the CAN response-time analysis could not run: {exc}"

@@ -22,7 +22,22 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
+from bus.catalogue import Catalogue, load_catalogue
+
 GAIN_SETS = "lateral_law.gain_sets/"
+
+
+def recorded_catalogue(resolved: dict[str, Any], attachments: dict[str, bytes], log: Path) -> Catalogue:
+    """The catalogue the run flew: its ``catalogue.dbc`` attachment, with the scenario's [bus] periods and offsets.
+
+    Raises KeyError when the log has no such attachment, CatalogueError when it does not load."""
+    bus = resolved["bus"]
+    return load_catalogue(
+        log.with_name(f"{log.name}:catalogue.dbc"),  # errors name the log's attachment, not a file on disk
+        text=attachments["catalogue.dbc"],
+        period_overrides_ms=bus.get("periods_ms"),
+        offsets_ms=bus.get("offsets_ms"),
+    )
 
 # section -> the keys that choose its files: a --set of any of them (or of the section) asks for the disk
 FILE_KEYS = {

@@ -812,16 +812,25 @@ def _memo_catalogue(load: Callable[..., Any]) -> Callable[..., Any]:
     """load_catalogue memoised by the DBC's bytes and the overrides: the same input gives the same catalogue.
 
     The cantools parse costs ~20 ms, more than every other step of opening a log together; replay
-    writes the attached DBC to a fresh temporary file each time, so the key is the content.
+    loads the DBC attached to each log, so the key is the content (and the name its errors carry).
     """
-    memo: dict[tuple[bytes, str, str], Any] = {}
+    memo: dict[tuple[bytes, str, str, str], Any] = {}
 
     @functools.wraps(load)
-    def wrapper(path: Any = None, *, period_overrides_ms: Any = None, offsets_ms: Any = None) -> Any:
-        key = (Path(path).read_bytes() if path is not None else b"default", repr(period_overrides_ms), repr(offsets_ms))
+    def wrapper(
+        path: Any = None, *, period_overrides_ms: Any = None, offsets_ms: Any = None, text: bytes | None = None
+    ) -> Any:
+        if text is None:
+            text = Path(path).read_bytes() if path is not None else b"default"
+        key = (text, str(path), repr(period_overrides_ms), repr(offsets_ms))
         if key not in memo:
             try:
-                memo[key] = load(path, period_overrides_ms=period_overrides_ms, offsets_ms=offsets_ms)
+                memo[key] = load(
+                    path,
+                    period_overrides_ms=period_overrides_ms,
+                    offsets_ms=offsets_ms,
+                    text=None if text == b"default" else text,
+                )
             except Exception as exc:
                 memo[key] = exc
         hit = memo[key]
@@ -837,7 +846,7 @@ def _prepare_mcap(work: Path) -> Prepared:
 
     from hypothesis import strategies as st
 
-    import tools.replay
+    import tools.flightfiles
     from tools.replay import ReplayError, load_recorded
     from tools.review import ReviewError
     from tools.review import load as review_load
@@ -961,7 +970,7 @@ def _prepare_mcap(work: Path) -> Prepared:
             _require(not tool, f"{entry} let {type(exc).__name__} out: {exc}")
 
     def context() -> contextlib.AbstractContextManager[Any]:
-        return mock.patch.object(tools.replay, "load_catalogue", _memo_catalogue(tools.replay.load_catalogue))
+        return mock.patch.object(tools.flightfiles, "load_catalogue", _memo_catalogue(tools.flightfiles.load_catalogue))
 
     return Prepared(strategy, check, context)
 

@@ -33,7 +33,7 @@ from typing import Any
 
 import msgspec
 
-from bus.catalogue import Catalogue, load_catalogue
+from bus.catalogue import Catalogue
 from bus.schema import ConfigError
 from bus.telemetry import REC_HELLO, RecordReader, TelemetryLink, pack_json
 from bus.wire import (
@@ -47,7 +47,14 @@ from bus.wire import (
     PLANT_NODE_ID,
 )
 from flight_sw.executive.task import EVENT_INFO
-from tools.flightfiles import as_recorded, attach_flight_files, from_recording, recorded_text, touched_sections
+from tools.flightfiles import (
+    as_recorded,
+    attach_flight_files,
+    from_recording,
+    recorded_catalogue,
+    recorded_text,
+    touched_sections,
+)
 from tools.runlog.reader import iter_topic_data, log_error_text, read_attachments, read_summary
 
 
@@ -139,14 +146,7 @@ def _load_recorded(path: Path, sets: Sequence[str]) -> Recorded:
                 apply_set(resolved, s)
             except ConfigError as exc:
                 raise ReplayError(str(exc)) from None
-    with tempfile.NamedTemporaryFile("wb", suffix=".dbc", delete=False) as f:
-        f.write(atts["catalogue.dbc"])
-        dbc = f.name
-    try:
-        bus = resolved["bus"]
-        cat = load_catalogue(dbc, period_overrides_ms=bus.get("periods_ms"), offsets_ms=bus.get("offsets_ms"))
-    finally:
-        Path(dbc).unlink(missing_ok=True)
+    cat = recorded_catalogue(resolved, atts, path)
     # A run that ended wrote its summary; a crashed (or salvaged) log did not, and ends mid-run.
     rec = Recorded(
         resolved,

@@ -23,6 +23,7 @@ import platform
 import selectors
 import signal
 import socket
+import stat
 import subprocess
 import sys
 import tempfile
@@ -53,6 +54,20 @@ HUB_START_TIMEOUT_S = 30.0
 
 class _Terminated(Exception):
     """SIGTERM or SIGHUP reached the runner: the run stops as on Ctrl-C (the signal's name)."""
+
+
+def _check_channel(channel: str) -> None:
+    """Refuse a --channel with no hub behind it, as bad input: nothing started, nothing written."""
+    try:
+        mode = os.stat(channel).st_mode
+    except FileNotFoundError:
+        raise ConfigError(
+            f"--channel {channel}: no bus there (is a hub running? start one with 'fswemu hub {channel}')"
+        ) from None
+    except OSError as exc:
+        raise ConfigError(f"--channel {channel}: {exc.strerror or exc}") from None
+    if not stat.S_ISSOCK(mode):
+        raise ConfigError(f"--channel {channel}: not a bus socket (a hub's PATH, as given to 'fswemu hub PATH')")
 
 
 class RunError(RuntimeError):
@@ -208,6 +223,8 @@ class Runner:
 
     def run(self) -> int:
         opts = self.opts
+        if opts.channel is not None:
+            _check_channel(opts.channel)  # before --out gets a log of a run that cannot start
         try:
             opts.out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:  # a file in the way, no permission: said before anything starts
