@@ -120,7 +120,13 @@ def main(argv: list[str] | None = None) -> int:
         end = EndReason(False, "interrupted")
     wall = time.perf_counter() - t0
     t_end = ex.next_frame * ex.period_ns
-    ex.event(EVENT_INFO if end.ok else EVENT_WARNING, "executive_end", f"executive stopped: {end.text}", t_ns=t_end)
+    # with a cost model the CPU may decide a skip after the last tick: the end is not stamped before it
+    ex.event(
+        EVENT_INFO if end.ok else EVENT_WARNING,
+        "executive_end",
+        f"executive stopped: {end.text}",
+        t_ns=max(t_end, ex.last_event_ns),
+    )
     if link is not None:
         link.close(t_end)  # its last packets (the end's STATUSTEXT, a final HEARTBEAT) before the last flush
     ex.finish(t_end)

@@ -52,3 +52,18 @@ def test_policy(tmp_path: Path, policy: str) -> None:
         assert any(e["name"] == "safe_mode" for e in events)
     else:
         assert c["safe_mode_entries"] == 0
+
+
+def test_a_skip_decided_after_the_last_tick_is_not_stamped_after_the_end(tmp_path: Path) -> None:
+    # frame 197 keeps the onboard CPU busy until 2.005 s: frames 198 and 199 are given up then, after the
+    # run's last tick (2.0 s); the executive's end is stamped no earlier than that decision
+    out = tmp_path / "late"
+    r = fswemu("run", str(LATERAL), "--out", str(out), "--duration", "2", "-q",
+               "--set", INJECT.replace("[100]", "[197]"), "--set", "executive.lateness_policy=skip")
+    assert r.returncode == 0, r.stderr
+    events = [(t, json.loads(d)) for _t, t, d in iter_messages(out / "run.mcap", ["/fsw/events"])]
+    skips = [t for t, e in events if e["name"] == "slots_skipped"]
+    ((end, last),) = [(t, e) for t, e in events if e["name"] == "executive_end"]
+    assert skips and max(skips) > 2_000_000_000
+    assert end >= max(t for t, e in events if e["file"] == "fsw")
+    assert "200 minor frames: 198 run, 2 skipped" in last["message"]

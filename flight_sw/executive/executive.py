@@ -190,6 +190,7 @@ class Executive:
         self.safe_mode = False
         self._on_time_frames = 0
         self._now_ns = 0
+        self.last_event_ns = 0  # the latest stamp an event carried: the run's end is not before it
         self._rolling: list[int] = []
         self._msg_ctr: dict[str, int] = {}
         self._frame_done = catalogue.message("FRAME_DONE")
@@ -286,6 +287,8 @@ class Executive:
     def event(self, level: int, name: str, text: str, *, t_ns: int | None = None, task: str = "") -> None:
         t0 = time.perf_counter_ns()
         t = self._now_ns if t_ns is None else t_ns
+        if t > self.last_event_ns:
+            self.last_event_ns = t
         self.telemetry.put(
             pack_json(
                 REC_EVENT, t, {"level": level, "name": name, "text": text, "task": task, "frame": self.next_frame}
