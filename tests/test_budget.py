@@ -209,6 +209,28 @@ def test_a_crashed_or_failed_run_fails_the_verdict(tmp_path: Path) -> None:
     assert "run log: the log is unfinished (the run crashed)" in r.stdout
 
 
+def test_an_overloaded_bus_is_a_warning_of_the_run_and_a_failed_verdict(tmp_path: Path) -> None:
+    # 50 kbit/s cannot carry lateral.toml's traffic (~190 %): the run ends, but neither it nor the gate is silent
+    out = tmp_path / "run"
+    r = fswemu("run", str(REPO / "scenarios" / "lateral.toml"), "--out", str(out), "--duration", "2", "-q",
+               "--set", "bus.bitrate=50000", timeout=120)
+    assert r.returncode == 0, r.stderr
+    s = load_json_of(out / "summary.json")
+    (warning,) = s["warnings"]  # type: ignore[misc]
+    assert warning.startswith("bus load 18") and "cannot carry this traffic at 50000 bit/s" in warning
+    assert f"fswemu run: warning: {warning}" in r.stderr
+    rc, rep = _budget(out / "run.mcap")
+    bus = [v for v in rep["verdicts"] if v["kind"] == "bus"]  # type: ignore[attr-defined]
+    assert rc == 1 and [(v["name"], v["limit"], v["bound"], v["source"], v["passed"]) for v in bus] == [
+        ("load", "load_pct", 100.0, "bus capacity", False)
+    ]
+    limits = tmp_path / "l.toml"
+    limits.write_text("[bus]\nload_pct = 500\n")
+    _rc, rep = _budget(out / "run.mcap", "--limits", str(limits))
+    bus = [v for v in rep["verdicts"] if v["kind"] == "bus"]  # type: ignore[attr-defined]
+    assert [(v["bound"], v["source"], v["passed"]) for v in bus] == [(500.0, "limits file", True)]
+
+
 @pytest.mark.parametrize(
     ("text", "message"),
     [
@@ -216,6 +238,8 @@ def test_a_crashed_or_failed_run_fails_the_verdict(tmp_path: Path) -> None:
         ('messages = "x"\n', "messages = 'x' must be a table"),
         ("[frame]\nlate_us = -3\n", "[frame] late_us = -3 must be a non-negative number"),
         ("[frame]\njitter = 1\n", "the limits are utilisation_pct and late_us"),
+        ("[bus]\nload = 1\n", "[bus]: the one limit is load_pct"),
+        ("[bus]\nload_pct = -1\n", "[bus] load_pct = -1 must be a non-negative number"),
     ],
 )
 def test_a_malformed_limits_file_is_bad_input(tmp_path: Path, text: str, message: str) -> None:

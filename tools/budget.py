@@ -377,18 +377,18 @@ def load_limits(path: Path | None, tasks: set[str], messages: set[str]) -> dict[
     except tomllib.TOMLDecodeError as exc:
         raise BudgetError(f"{path}: not valid TOML: {exc}") from None
     for key in raw:
-        if key not in ("tasks", "messages", "frame"):
-            raise BudgetError(f"{path}: unknown table [{key}] (known: tasks, messages, frame)")
+        if key not in ("tasks", "messages", "frame", "bus"):
+            raise BudgetError(f"{path}: unknown table [{key}] (known: tasks, messages, frame, bus)")
 
     def number(where: str, v: Any) -> float:
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
             raise BudgetError(f"{path}: {where} = {v!r} must be a non-negative number")
         return float(v)
 
-    for key in ("tasks", "messages", "frame"):
+    for key in ("tasks", "messages", "frame", "bus"):
         if key in raw and not isinstance(raw[key], dict):
             raise BudgetError(f"{path}: {key} = {raw[key]!r} must be a table ([{key}...])")
-    out: dict[str, Any] = {"tasks": {}, "messages": {}, "frame": {}}
+    out: dict[str, Any] = {"tasks": {}, "messages": {}, "frame": {}, "bus": {}}
     for name, tab in raw.get("tasks", {}).items():
         if name not in tasks:
             raise BudgetError(f"{path}: [tasks.{name}]: no such task in the run (tasks: {', '.join(sorted(tasks))})")
@@ -410,6 +410,11 @@ def load_limits(path: Path | None, tasks: set[str], messages: set[str]) -> dict[
     for k in ("utilisation_pct", "late_us"):
         if k in fr:
             out["frame"][k] = number(f"[frame] {k}", fr[k])
+    bus = raw.get("bus", {})
+    if set(bus) - {"load_pct"}:
+        raise BudgetError(f"{path}: [bus]: the one limit is load_pct")
+    if "load_pct" in bus:
+        out["bus"]["load_pct"] = number("[bus] load_pct", bus["load_pct"])
     return out
 
 
@@ -472,6 +477,13 @@ def _verdicts(
     out.append(
         _run_verdict("status", "ok", run.run_status != "failed", f"the run failed: {run.run_error or 'no reason'}")
     )
+    # the bus: above 100 % it cannot carry the traffic at all (queues grow for the whole run); a design rule
+    # (50-70 % on most projects) goes in the limits file
+    load = run.bus.get("load_pct")
+    bus_limit = limits.get("bus", {}).get("load_pct")
+    if load is not None or bus_limit is not None:
+        src = "limits file" if bus_limit is not None else "bus capacity"
+        add("bus", "load", "load_pct", load, 100.0 if bus_limit is None else bus_limit, True, src)
     user_m = limits.get("messages", {})
     for name, m in msgs.items():
         if name in user_m:

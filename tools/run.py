@@ -56,6 +56,25 @@ class _Terminated(Exception):
     """SIGTERM or SIGHUP reached the runner: the run stops as on Ctrl-C (the signal's name)."""
 
 
+def run_warnings(summary: dict[str, Any], bitrate: int) -> list[str]:
+    """What a run that ended well still should not pass unremarked (summary.json ``warnings``)."""
+    out = []
+    bus = summary.get("bus") or {}
+    load = bus.get("load_pct")
+    if load is not None and load > 100.0:
+        waits = [
+            (m["latency_us"]["max"], name)
+            for name, m in (bus.get("messages") or {}).items()
+            if (m.get("latency_us") or {}).get("max") is not None
+        ]
+        worst = f"; frames waited up to {max(waits)[0] / 1000:g} ms ({max(waits)[1]})" if waits else ""
+        out.append(
+            f"bus load {load:.1f} %: the bus cannot carry this traffic at {bitrate} bit/s, "
+            f"its queues grew for the whole run{worst}; 'fswemu bus analyze' bounds each message"
+        )
+    return out
+
+
 def _check_channel(channel: str) -> None:
     """Refuse a --channel with no hub behind it, as bad input: nothing started, nothing written."""
     try:
@@ -342,6 +361,7 @@ class Runner:
                 tele_listener.close()
             wall = time.perf_counter() - started
             summary = self._summary(logger, failure, wall)
+            summary["warnings"] = run_warnings(summary, int(resolved["bus"]["bitrate"]))
             logger.finish(summary)
             stream.close()
             with contextlib.suppress(OSError):
@@ -362,6 +382,8 @@ class Runner:
                 file=sys.stderr,
             )
             return 128 + stop_signal[0] if stop_signal else 130 if interrupted else 1
+        for w in summary["warnings"]:
+            print(f"fswemu run: warning: {w}", file=sys.stderr)
         if summary.get("stopped_by_ground"):
             # not a failure, but not the scenario's end either: say so even without a terminal
             print(f"fswemu run: {summary.get('end')}; the log is complete: {mcap_path}", file=sys.stderr)
