@@ -219,6 +219,8 @@ def test_an_overloaded_bus_is_a_warning_of_the_run_and_a_failed_verdict(tmp_path
     (warning,) = s["warnings"]  # type: ignore[misc]
     assert warning.startswith("bus load 18") and "cannot carry this traffic at 50000 bit/s" in warning
     assert f"fswemu run: warning: {warning}" in r.stderr
+    info = json.loads(fswemu("info", str(out / "run.mcap"), "--json").stdout)
+    assert info["run_warnings"] == [warning]
     rc, rep = _budget(out / "run.mcap")
     bus = [v for v in rep["verdicts"] if v["kind"] == "bus"]  # type: ignore[attr-defined]
     assert rc == 1 and [(v["name"], v["limit"], v["bound"], v["source"], v["passed"]) for v in bus] == [

@@ -143,6 +143,7 @@ def info(path: Path, *, as_json: bool = False) -> int:
         # how the run ended: "ok", "failed" (error says why), or null (a crashed log, a replay's log)
         "run_status": ended.get("status"),
         "run_error": None if error in (None, "null") else error,
+        "run_warnings": _warnings(ended.get("warnings")),
         "scenario": run.get("scenario"),
         "mode": run.get("mode"),
         "seed": _int_or_none(run.get("seed")),  # an MCAP metadata value is a string; summary.json's is a number
@@ -179,6 +180,8 @@ def info(path: Path, *, as_json: bool = False) -> int:
     print(f"{path}: {'complete' if summ.complete else 'UNFINISHED (crashed run; fswemu salvage can rebuild it)'}")
     if out["run_status"] == "failed":
         print(f"  the run FAILED: {out['run_error']}")
+    for w in out["run_warnings"]:
+        print(f"  warning: {w}")
     print(f"  scenario {out['scenario']}  mode {out['mode']}  seed {out['seed']}  revision {out['git_revision']}")
     print(f"  {out['messages']} messages over {out['duration_s']:.3f} s of simulation time")
     print("  topics:")
@@ -215,6 +218,15 @@ def info(path: Path, *, as_json: bool = False) -> int:
             print(f"  robot (residual vibration from {robot['settle_s']} s after each segment's motion):")
             print("    " + table_text([robot]).replace("\n", "\n    "))
     return 0
+
+
+def _warnings(raw: str | None) -> list[str]:
+    """summary.json's ``warnings`` as the log's metadata holds it (a JSON string; absent in older logs)."""
+    try:
+        v = json.loads(raw) if raw else []
+    except ValueError:
+        return [str(raw)]
+    return [str(w) for w in v] if isinstance(v, list) else [str(v)]
 
 
 def _int_or_none(v: Any) -> int | None:
