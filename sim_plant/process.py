@@ -67,6 +67,35 @@ def model_sections() -> dict[str, dict[str, Field]]:
     return {"aircraft": AIRCRAFT, "launch_vehicle": LAUNCH_VEHICLE, "robot": ROBOT}
 
 
+# The aircraft's sensor messages and the quantities each carries (noise_std keys)
+_AIRCRAFT_SENSED = {"AIR_RATES": ("p", "r"), "AIR_DATA": ("a_y", "beta_dot")}
+
+
+def noise_free_sensor_messages(resolved: dict[str, Any]) -> dict[str, str]:
+    """Sensor messages whose every value comes without noise, and why (the scenario key that says so).
+
+    A noise-free sensor repeats its payload, bit for bit, whenever the vehicle is steady: to a frozen-
+    payload monitor it looks stuck. The aircraft's and the robot's sensors are named here."""
+    models = (resolved.get("plant") or {}).get("models") or []
+    out: dict[str, str] = {}
+    if "aircraft" in models:
+        from sim_plant.aircraft.model import SECTION as AIRCRAFT
+
+        cfg = validate_section(resolved.get("aircraft", {}), AIRCRAFT, "[aircraft]")
+        for msg, quantities in _AIRCRAFT_SENSED.items():
+            if not cfg["noise"]:
+                out[msg] = "[aircraft] noise = false"
+            elif all(float(cfg["noise_std"].get(q, 0.0)) == 0.0 for q in quantities):
+                out[msg] = f"[aircraft] noise_std of {' and '.join(quantities)} = 0"
+    if "robot" in models:
+        from sim_plant.robot.model import SECTION as ROBOT
+        from sim_plant.robot.model import RobotArm, plant_keys
+
+        if not validate_section(plant_keys(resolved.get("robot", {})), ROBOT, "[robot]")["noise"]:
+            out.update(dict.fromkeys(RobotArm.sensor_messages, "[robot] noise = false"))
+    return out
+
+
 def build_model(name: str, section: dict[str, Any], base: Path, seed_seq: np.random.SeedSequence) -> PlantModel:
     if name == "aircraft":
         from sim_plant.aircraft.model import SECTION as AIRCRAFT

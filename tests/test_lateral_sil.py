@@ -34,7 +34,17 @@ def sil_run(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFac
     r = fswemu("run", str(LATERAL), "--out", str(out), "--duration", "20", "-q", "--set", "aircraft.noise=false",
                "--set", f"lateral_law.design={request.param:g}")
     assert r.returncode == 0, r.stderr
+    # noise-free sensors repeat their payloads when the aircraft is steady: not a stuck sensor, and said so
+    assert "frozen_frames is off for AIR_RATES, AIR_DATA: [aircraft] noise = false" in r.stderr
     return request.param, out
+
+
+def test_the_augmentation_stays_engaged_with_noise_free_sensors(sil_run: tuple[float, Path]) -> None:
+    _design, out = sil_run
+    c = load_json(out / "summary.json")["counters"]
+    assert c["frozen_inputs"] == 0 and c["stale_inputs"] == 0
+    names = {json.loads(d)["name"] for _t, _l, d in iter_messages(out / "run.mcap", ["/fsw/events"])}
+    assert "augmentation_disengaged" not in names and "input_frozen" not in names
 
 
 def test_sil_matches_the_continuous_closed_loop(sil_run: tuple[float, Path]) -> None:
@@ -64,6 +74,8 @@ def test_identified_modes_match_the_design(sil_run: tuple[float, Path]) -> None:
     assert ident["dutch_roll_zeta"] == pytest.approx(0.707, rel=0.05)
     assert ident["dutch_roll_wn"] == pytest.approx(2.12, rel=0.05)
     assert ident["roll_eigenvalue"] == pytest.approx(-2.5, rel=0.05)
+    # the slowest mode shows any disturbance of the loop first (a monitor dropping inputs moved it by 52 %)
+    assert ident["spiral_eigenvalue"] == pytest.approx(-0.005, rel=0.05)
 
 
 def test_the_log_records_which_gains_flew(sil_run: tuple[float, Path]) -> None:

@@ -320,3 +320,15 @@ def test_a_missing_default_schedule_says_it_is_the_default(tmp_path: Path) -> No
     with pytest.raises(ConfigError) as exc:
         load_scenario(p)
     assert "schedule table not found (the default [executive] schedule = '../schedules/lateral.toml'" in str(exc.value)
+
+
+def test_frozen_payload_monitors_are_off_only_where_the_sensors_are_noise_free() -> None:
+    lateral = REPO / "scenarios" / "lateral.toml"
+    on = load_scenario(lateral)
+    assert on.notes == () and set(on.resolved["monitor"]["frozen_frames"]) == {"AIR_RATES", "AIR_DATA"}
+    rates_clean = load_scenario(lateral, ["aircraft.noise_std.p=0", "aircraft.noise_std.r=0"])
+    assert set(rates_clean.resolved["monitor"]["frozen_frames"]) == {"AIR_DATA"}
+    (note,) = rates_clean.notes
+    assert note.startswith("[monitor] frozen_frames is off for AIR_RATES: [aircraft] noise_std of p and r = 0")
+    off = load_scenario(lateral, ["aircraft.noise=false"])
+    assert off.resolved["monitor"]["frozen_frames"] == {} and "AIR_RATES, AIR_DATA" in off.notes[0]

@@ -250,6 +250,8 @@ class Runner:
             raise ConfigError(f"--out {opts.out}: cannot create the directory ({exc.strerror or exc})") from None
         if not os.access(opts.out, os.W_OK | os.X_OK):
             raise ConfigError(f"--out {opts.out}: the directory is not writable")
+        for note in self.scn.notes:
+            print(f"fswemu run: note: {note}", file=sys.stderr)
         rundir = Path(tempfile.mkdtemp(prefix="fswemu-"))  # 0700 by construction
         resolved = self.scn.resolved
         config_path = rundir / "scenario.json"
@@ -362,6 +364,7 @@ class Runner:
             wall = time.perf_counter() - started
             summary = self._summary(logger, failure, wall)
             summary["warnings"] = run_warnings(summary, int(resolved["bus"]["bitrate"]))
+            summary["notes"] = list(self.scn.notes)
             logger.finish(summary)
             stream.close()
             with contextlib.suppress(OSError):

@@ -24,7 +24,7 @@ from flight_sw.apps.registry import TASK_NAMES, task_sections
 from flight_sw.config import EXECUTIVE_SECTION, MONITOR_SECTION
 from flight_sw.executive.schedule import load_schedule
 from sim_plant.process import SECTION as PLANT_SECTION
-from sim_plant.process import model_sections
+from sim_plant.process import model_sections, noise_free_sensor_messages
 
 MODES = ("lockstep", "realtime")
 
@@ -88,6 +88,7 @@ class Scenario:
     path: Path
     text: str
     resolved: dict[str, Any]
+    notes: tuple[str, ...] = ()  # what the loader changed, and why: the runner prints them
 
     @property
     def name(self) -> str:
@@ -188,6 +189,7 @@ def load_scenario(
             section[name] = value
     try:
         resolved = resolve(raw, p)
+        notes = quiet_frozen_monitors(resolved)
     except ConfigError as exc:
         msg = str(exc)
         if not msg.startswith("/") and not msg.startswith(str(p)):
@@ -196,7 +198,28 @@ def load_scenario(
         if hit:
             msg += f" (set with --set {hit})"
         raise ConfigError(msg) from None
-    return Scenario(p, text, resolved)
+    return Scenario(p, text, resolved, notes)
+
+
+def quiet_frozen_monitors(resolved: dict[str, Any]) -> tuple[str, ...]:
+    """Take [monitor] frozen_frames off the messages whose sensors are noise-free in this scenario.
+
+    A noise-free sensor repeats its payload whenever the vehicle is steady, so the monitor would take it
+    for stuck and the tasks would drop it (lateral.toml with --set aircraft.noise=false: 15 trips, the
+    augmentation disengaged 97 times). The resolved scenario keeps what was flown; the note says why."""
+    frozen = (resolved.get("monitor") or {}).get("frozen_frames")
+    if not isinstance(frozen, dict) or not frozen:
+        return ()
+    quiet = noise_free_sensor_messages(resolved)
+    off = [m for m in frozen if m in quiet]
+    if not off:
+        return ()
+    resolved["monitor"]["frozen_frames"] = {m: n for m, n in frozen.items() if m not in quiet}
+    reasons = sorted({quiet[m] for m in off})
+    return (
+        f"[monitor] frozen_frames is off for {', '.join(off)}: {'; '.join(reasons)}, and a noise-free sensor "
+        "repeats its payload whenever the vehicle is steady (the monitor would take it for stuck)",
+    )
 
 
 def _no_datetimes(node: Any, path: tuple[str, ...] = ()) -> None:
