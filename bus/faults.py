@@ -110,11 +110,21 @@ class Fault:
         return d
 
 
+# The longest simulated time a fault's times may name (about 116 days): simulation time is integer ns, and
+# a value past any run (1e300 s) is a typo, not a plan.
+MAX_FAULT_TIME_S = 1e7
+# time-like keys and their scale to seconds
+_TIME_KEYS = {"at_s": 1.0, "duration_s": 1.0, "delay_ms": 1e-3, "extra_us": 1e-6}
+
+
 def _number(where: str, key: str, v: Any, minimum: float | None = 0.0) -> float:
     if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
         raise FaultError(f"{where}: {key} = {v!r} must be a finite number")
     if minimum is not None and v < minimum:
         raise FaultError(f"{where}: {key} = {v!r} must be >= {minimum:g}")
+    scale = _TIME_KEYS.get(key)
+    if scale is not None and v * scale > MAX_FAULT_TIME_S:
+        raise FaultError(f"{where}: {key} = {v!r} is longer than any run (at most {MAX_FAULT_TIME_S / scale:g})")
     return float(v)
 
 

@@ -45,6 +45,8 @@ from bus.wire import (
     unpack_json,
 )
 
+RUN_NODES = ("fsw", "plant")  # the nodes of a run (flight_sw/process.py, sim_plant/process.py)
+
 MONITOR_BATCH_BYTES = 32 * 1024
 MONITOR_BACKLOG_LIMIT = 1 << 30  # bytes queued for one slow monitor before frames are dropped
 IDLE_FLUSH_S = 0.001
@@ -86,6 +88,7 @@ class Hub:
         self.path = Path(path)
         self.model = BusModel(bitrate, data_bitrate)
         self.faults = BusFaultEngine(self.model, handshake_ids)
+        self.run_started = False  # a run's start broadcast went out, and its flight software or plant is on
         self.exit_when_empty = exit_when_empty
         self.clients: dict[int, Client] = {}
         self.nodes_seen = 0
@@ -269,6 +272,26 @@ class Hub:
         except FaultError as exc:
             return {"op": "inject", "ok": False, "error": str(exc)}
         owner = OWNER[fault.kind]
+        on_bus = {x.name for x in self._nodes}
+        if not on_bus & set(RUN_NODES):
+            # a fault is armed for a run, in its simulated time: one armed on an idle bus would hit the next run
+            # at a time of the last one
+            return {
+                "op": "inject",
+                "ok": False,
+                "error": "no run on this bus (no flight software or plant on it); start one with "
+                "'fswemu run SCENARIO --channel PATH', then inject",
+            }
+        if owner != "hub" and owner not in on_bus:
+            why = f"{fault.kind} is the {owner}'s, and no {owner} is on the bus"
+            return {"op": "inject", "ok": False, "error": why}
+        if self.run_started and fault.at_ns is not None and fault.at_ns < self.model.free_at_ns:
+            return {
+                "op": "inject",
+                "ok": False,
+                "error": f"at {fault.at_ns / 1e9:g} s is past: the bus is at {self.model.free_at_ns / 1e9:g} s "
+                "(leave --at out to start the fault now)",
+            }
         if owner != "hub":
             pkt = pack_json(PKT_CONTROL, {"op": "inject", "fault": raw})
             for x in self._nodes:
@@ -287,7 +310,8 @@ class Hub:
             if node_id is None:
                 known = ", ".join(sorted(names))
                 return {"op": "inject", "ok": False, "error": f"bus_off: no node {fault.params['node']!r} ({known})"}
-        armed = self.faults.add(fault, key=key, node_id=node_id)
+        # armed before the start (a scenario's faults): "at once" is the run's time 0, not the last run's end
+        armed = self.faults.add(fault, key=key, node_id=node_id, now_ns=None if self.run_started else 0)
         return {"op": "inject", "ok": True, "owner": "hub", "at_s": (armed.fault.at_ns or 0) / 1e9}
 
     def _accept(self) -> None:
@@ -466,6 +490,7 @@ class Hub:
                 # a run starts its simulated time at 0: a bus that carried one before must not carry its
                 # "free at" time over (the next run's first SYNC would wait behind the last run's end)
                 self.model.restart()
+                self.run_started = True
             pkt = pack_json(PKT_CONTROL, msg)
             for x in list(self.clients.values()):
                 if x is not c and x.role:
@@ -507,6 +532,10 @@ class Hub:
         c.sock.close()
         if c.role:
             self._announce({"event": "left", "node_id": c.node_id, "name": c.name, "role": c.role, "why": why})
+        if c.name in RUN_NODES and not any(x.name in RUN_NODES for x in self._nodes):
+            # the run is over: its faults end with it (the next run on this hub starts clean)
+            self.faults.faults.clear()
+            self.run_started = False
         if c.dropped:
             self._say(f"hub: monitor {c.name} fell behind; {c.dropped} frames were not delivered to it")
         if (

@@ -121,9 +121,12 @@ class BusFaultEngine:
     def armed(self) -> bool:
         return bool(self.faults)
 
-    def add(self, fault: Fault, *, key: int | None = None, node_id: int | None = None) -> ArmedFault:
+    def add(
+        self, fault: Fault, *, key: int | None = None, node_id: int | None = None, now_ns: int | None = None
+    ) -> ArmedFault:
         if fault.at_ns is None:
-            fault = fault.at(self.model.free_at_ns)  # run time: from the wire's now
+            # run time: from the wire's now (``now_ns``: before a run's start, its time 0)
+            fault = fault.at(self.model.free_at_ns if now_ns is None else now_ns)
         a = ArmedFault(fault, key, node_id)
         self.faults.append(a)
         return a

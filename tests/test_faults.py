@@ -49,6 +49,8 @@ def test_every_kind_has_a_case_in_the_catalogue_run() -> None:
         ({"kind": "bias", "message": "AIR_RATES", "signal": "q", "bias": 1.0}, "signal = 'q' is not a signal of"),
         ({"kind": "noise", "message": "AIR_RATES", "sigma": math.nan}, "must be a finite number"),
         ({"kind": "bus_off", "node": "ground"}, "node = 'ground' is not on the bus"),
+        ({"kind": "drop", "message": "AIR_RATES", "duration_s": 1e300}, "duration_s = 1e+300 is longer than any run"),
+        ({"kind": "delay", "message": "AIR_RATES", "delay_ms": 1e12}, "delay_ms = 1000000000000.0 is longer than any"),
     ],
 )
 def test_bad_faults_are_refused_with_the_key(raw: dict, says: str) -> None:
@@ -311,6 +313,8 @@ def test_fswemu_inject_at_run_time(tmp_path: Path) -> None:
         (["overrun", "--task", "nope", "--extra-us", "10"], "task = 'nope'"),
         (["stale", "--message", "ROBOT_JOINTS"], "this run's plant does not send ROBOT_JOINTS"),
         (["drop", "--message", "AIR_RATES", "--at", "100"], "--at 100 s is at or after the run's end (8 s)"),
+        (["drop", "--message", "AIR_RATES"], "that run has ended (its summary.json is written)"),
+        (["drop", "--message", "AIR_RATES", "--timeout", "0"], "--timeout 0: must be more than 0 s"),
     ):
         r = fswemu("inject", str(out), *args, timeout=30)
         assert r.returncode == 2 and says in r.stderr, r.stderr

@@ -679,3 +679,36 @@ def test_fswemu_hub_refuses_a_bit_rate_the_scenarios_would_refuse(tmp_path: Path
     r = fswemu("hub", str(tmp_path / "bus.sock"), flag, value, timeout=30)
     assert r.returncode == 2 and f"argument {flag}: {value}: must be 10,000 to" in r.stderr
     assert "Traceback" not in r.stderr and not (tmp_path / "bus.sock").exists()
+
+
+# -- faults belong to a run ----------------------------------------------------------------------
+
+
+def _inject(node: BusNode, **fault: Any) -> dict[str, Any]:
+    return control(node, "inject", fault=fault, can_id=0x100)
+
+
+def test_a_fault_is_refused_on_a_bus_without_a_run_and_ends_with_its_run(bus: Bus) -> None:
+    tool = bus.node("fswemu-inject", role="monitor")
+    other = bus.node("python-can")
+    reply = _inject(tool, kind="drop", message="AIR_RATES", duration_s=0.2)
+    assert not reply["ok"] and "no run on this bus" in reply["error"]
+    plant = bus.node("plant")
+    crash = control(tool, "inject", fault={"kind": "overrun", "task": "lateral_law", "extra_us": 10})
+    assert not crash["ok"] and crash["error"] == "overrun is the fsw's, and no fsw is on the bus"
+    fsw = bus.node("fsw")
+    # armed before the start, "at once" is the run's time 0, whatever an earlier run left on the wire
+    bus.hub.model.free_at_ns = 3_000_000_000
+    reply = _inject(tool, kind="drop", message="AIR_RATES", duration_s=0.2)
+    assert reply["ok"] and reply["at_s"] == 0
+    control(fsw, "broadcast", message={"op": "start", "epoch_ns": 0})
+    plant.send_packet(pack_frames(plant.node_id, [frame(1_000_000_000, 0x200)]))
+    recv_frames(fsw)
+    past = _inject(tool, kind="drop", message="AIR_RATES", at_s=0.5)
+    assert not past["ok"] and "at 0.5 s is past: the bus is at 1.00013 s" in past["error"]
+    assert _inject(tool, kind="drop", message="AIR_RATES", at_s=1.5)["ok"]
+    assert len(bus.hub.faults.faults) == 1  # the first ended with the frame at 1 s
+    fsw.close()
+    plant.close()
+    control(other, "stats")  # a round trip: both leaves are handled
+    assert bus.hub.faults.faults == [] and not bus.hub.run_started

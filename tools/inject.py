@@ -119,9 +119,13 @@ def cmd_inject(a: argparse.Namespace) -> int:
         messages = [m.name for m in cat.messages]
         signals = {m.name: [s.name for s in m.signals if s.name != "counter"] for m in cat.messages}
         fault = parse_fault(raw, f"fswemu inject {a.kind}", messages=messages, signals=signals)
+        if not a.timeout > 0:
+            raise FaultError(f"--timeout {a.timeout:g}: must be more than 0 s (the request goes out in any case)")
         channel = resolve_channel(a.channel)
         if Path(a.channel).is_dir():
             check_against_run(raw, Path(a.channel), f"fswemu inject {a.kind}")
+            if (Path(a.channel) / "summary.json").exists():
+                raise FaultError(f"{a.channel}: that run has ended (its summary.json is written): nothing to inject")
     except (FaultError, ValueError) as exc:
         print(f"fswemu inject: {exc}", file=sys.stderr)
         return 2
