@@ -87,6 +87,19 @@ def _check_channel(channel: str) -> None:
         raise ConfigError(f"--channel {channel}: {exc.strerror or exc}") from None
     if not stat.S_ISSOCK(mode):
         raise ConfigError(f"--channel {channel}: not a bus socket (a hub's PATH, as given to 'fswemu hub PATH')")
+    try:
+        probe = BusNode(channel, "fswemu-run-probe", role="monitor", connect_timeout_s=HUB_START_TIMEOUT_S)
+    except BusConnectionError as exc:
+        raise ConfigError(f"--channel {channel}: {exc}") from None
+    hub_rates = (probe.bitrate, probe.data_bitrate)
+    probe.close()
+    if hub_rates != rates:
+        # the hub's bus model times every frame: a run on another bit rate than its scenario's is another test
+        raise ConfigError(
+            f"--channel {channel}: that hub runs at {hub_rates[0]} bit/s (data phase {hub_rates[1]}), the scenario's "
+            f"[bus] at {rates[0]} (data phase {rates[1]}): start the hub with --bitrate {rates[0]} --data-bitrate "
+            f"{rates[1]}, or --set bus.bitrate={hub_rates[0]} --set bus.data_bitrate={hub_rates[1]}"
+        )
 
 
 class RunError(RuntimeError):
@@ -243,7 +256,9 @@ class Runner:
     def run(self) -> int:
         opts = self.opts
         if opts.channel is not None:
-            _check_channel(opts.channel)  # before --out gets a log of a run that cannot start
+            bus = self.scn.resolved["bus"]
+            # before --out gets a log of a run that cannot start
+            _check_channel(opts.channel, (int(bus["bitrate"]), int(bus["data_bitrate"])))
         try:
             opts.out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:  # a file in the way, no permission: said before anything starts
