@@ -239,3 +239,21 @@ def test_a_second_run_on_a_busy_hub_is_refused(tmp_path: Path, hub: tuple[Path, 
         assert r.returncode == 1 and "already carries a run" in r.stderr and "one run per bus" in r.stderr
     finally:
         stop(first)
+
+
+def test_a_hub_on_another_bit_rate_than_the_scenario_is_refused(tmp_path: Path) -> None:
+    # the hub times every frame: at 20 kbit/s a lateral run's sensors came 3.7 s late, and its summary's load
+    # was computed at the scenario's 1 Mbit/s (9.5 %); the run does not start on such a bus
+    path = tmp_path / "slow.sock"
+    proc = start_fswemu("hub", str(path), "--bitrate", "20000")
+    try:
+        wait_for(path.exists, 10, "the hub socket")
+        r = fswemu("run", str(LATERAL), "--out", str(tmp_path / "o"), "--duration", "1", "--channel", str(path), "-q")
+        assert r.returncode == 2 and "Traceback" not in r.stderr
+        assert "that hub runs at 20000 bit/s (data phase 2000000), the scenario's [bus] at 1000000" in r.stderr
+        assert not (tmp_path / "o" / "run.mcap").exists()
+        r = fswemu("run", str(LATERAL), "--out", str(tmp_path / "o"), "--duration", "1", "--channel", str(path), "-q",
+                   "--set", "bus.bitrate=20000")
+        assert r.returncode == 0, r.stderr
+    finally:
+        stop(proc)
