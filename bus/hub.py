@@ -497,7 +497,9 @@ class Hub:
                     if x.role == "monitor":
                         self._flush_monitor(x)
                     self._send(x, pkt)
-            reply = {"op": "broadcast", "ok": True}
+            if c.role == "monitor":
+                self._flush_monitor(c)  # what the sender was owed comes before the answer: before from after
+            reply = {"op": "broadcast", "ok": True, "seq": self.seq}
         elif op == "inject":
             reply = self._inject(req)
         elif op == "stats":

@@ -257,3 +257,34 @@ def test_a_hub_on_another_bit_rate_than_the_scenario_is_refused(tmp_path: Path) 
         assert r.returncode == 0, r.stderr
     finally:
         stop(proc)
+
+
+SPAMMER = """
+import sys, time, can
+with can.Bus(interface="fswemu", channel=sys.argv[1]) as bus:
+    end = time.monotonic() + 30  # ends by itself
+    while time.monotonic() < end:
+        bus.send(can.Message(arbitration_id=0x7F0, data=bytes(8), is_extended_id=False))
+        time.sleep(0.001)
+"""
+
+
+def test_frames_from_before_a_run_are_not_in_its_log(tmp_path: Path, hub: tuple[Path, subprocess.Popen[str]]) -> None:
+    # another client talks on a hub that carried a 5 s run: what it sent before the next run's start carries the
+    # bus's earlier time (~5 s) and is not that run's traffic; a 1 s run's log holds only its own second
+    path, _proc = hub
+    r = fswemu("run", str(LATERAL), "--out", str(tmp_path / "first"), "--duration", "5", "--channel", str(path), "-q")
+    assert r.returncode == 0, r.stderr
+    spam = subprocess.Popen([sys.executable, "-c", SPAMMER, str(path)], cwd=REPO, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(1.0)
+        out = tmp_path / "second"
+        r = fswemu("run", str(LATERAL), "--out", str(out), "--duration", "1", "--channel", str(path), "-q")
+        assert r.returncode == 0, r.stderr
+    finally:
+        stop(spam)
+    t = [json.loads(d)["t_ns"] for _t, _l, d in iter_messages(out / "run.mcap", ["/can/frames"])]
+    assert t and min(t) >= 0 and max(t) < 1_100_000_000
+    events = [json.loads(d) for _t, _l, d in iter_messages(out / "run.mcap", ["/run/events"])]
+    (before,) = [e for e in events if e["name"] == "frames_before_start"]
+    assert int(before["message"].split()[0]) > 0 and "are not in this log" in before["message"]

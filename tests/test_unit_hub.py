@@ -611,7 +611,7 @@ def test_control_broadcast_reaches_the_other_clients(bus: Bus) -> None:
     a = bus.node("a")
     b = bus.node("b")
     reply = control(a, "broadcast", message={"op": "start", "epoch_ns": 123}, id=7)
-    assert reply == {"op": "broadcast", "ok": True, "id": 7}
+    assert reply == {"op": "broadcast", "ok": True, "seq": 0, "id": 7}
     assert b.wait_for_start(TIMEOUT) == {"op": "start", "epoch_ns": 123}
     assert unpack_json(recv_type(m.sock, PKT_CONTROL)) == {"op": "start", "epoch_ns": 123}
     # The sender's own next CONTROL is the next reply, not its broadcast.

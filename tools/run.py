@@ -37,7 +37,7 @@ from bus.faults import HANDSHAKE_MESSAGES
 from bus.node import BusConnectionError, BusNode
 from bus.schema import ConfigError
 from bus.telemetry import RecordReader
-from bus.wire import PKT_CONTROL, PKT_FRAMES, PKT_NODE, unpack_json
+from bus.wire import PACKET_HEADER, PKT_CONTROL, PKT_FRAMES, PKT_NODE, unpack_json
 from flight_sw.config import build_flight_software
 from sim_plant.process import Plant
 from tools.flightfiles import attach_flight_files
@@ -497,7 +497,10 @@ class Runner:
                             break
                         last_activity = time.monotonic()
                         if pkt[0] == PKT_FRAMES:
-                            logger.on_bus_frames(pkt)
+                            if started:
+                                logger.on_bus_frames(pkt)
+                            else:  # another client's, on the bus before this run: not the run's traffic
+                                self.pre_start_frames += PACKET_HEADER.unpack_from(pkt)[2]
                         elif pkt[0] == PKT_NODE:
                             info = unpack_json(pkt)
                             logger.on_node_event(info)
@@ -555,9 +558,18 @@ class Runner:
                 epoch = time.monotonic_ns() + 200_000_000  # realtime t = 0: 200 ms from now, both are waiting
                 monitor.sock.setblocking(True)
                 self._arm_bus_faults(monitor)
-                monitor.control("broadcast", message={"op": "start", "epoch_ns": epoch})
+                monitor.control("broadcast", message={"op": "start", "epoch_ns": epoch}, id="start")
+                self._await_start(monitor, logger, joined)
                 monitor.sock.setblocking(False)
                 started = True
+                if self.pre_start_frames:
+                    logger.run_event(
+                        3,  # a warning: the log lacks frames that were on its bus
+                        "frames_before_start",
+                        f"{self.pre_start_frames} frames on the bus before the run started (another client's, "
+                        "stamped in the bus's earlier time) are not in this log",
+                        t_ns=0,
+                    )
             alive = [c for c in self.children.values() if c.returncode is None and c.name != "hub"]
             if not alive:
                 # Both ends done: read what is still in flight (telemetry until EOF, bus until the hub leaves).
@@ -585,6 +597,27 @@ class Runner:
                 rtf = sim / wall if wall > 0 else 0.0
                 sys.stderr.write(f"\r  sim {sim:8.2f} / {total:.2f} s   {rtf:8.1f}x real time   ")
                 sys.stderr.flush()
+
+    def _await_start(self, monitor: BusNode, logger: RunLogger, joined: set[str]) -> None:
+        """Read up to the hub's answer to the start: it sends every frame it had for us before it, so what comes
+        first is from before the run (another client's, in the bus's earlier time) and is counted, not logged."""
+        while True:
+            pkt = monitor.recv_packet()
+            if not pkt:
+                raise RunError("the bus hub closed the connection at the start")
+            if pkt[0] == PKT_FRAMES:
+                self.pre_start_frames += PACKET_HEADER.unpack_from(pkt)[2]
+            elif pkt[0] == PKT_NODE:
+                info = unpack_json(pkt)
+                logger.on_node_event(info)
+                if info.get("event") == "joined":
+                    joined.add(str(info.get("name")))
+            elif pkt[0] == PKT_CONTROL:
+                note = unpack_json(pkt)
+                if note.get("id") == "start":
+                    return
+                if note.get("op") == "fault":
+                    logger.on_fault_notice(note)
 
     def _arm_bus_faults(self, monitor: BusNode) -> None:
         """The scenario's bus faults go to the hub before the start: it applies them at their sim times."""
