@@ -4,7 +4,7 @@ Registered under the ``can.interface`` entry point, so that::
 
     can.Bus(interface="fswemu", channel="/path/to/bus.sock")
     python -m can.logger -i fswemu -c /path/to/bus.sock -f run.asc
-    cantools monitor -b fswemu -c /path/to/bus.sock bus/catalogue.dbc
+    cantools monitor -i fswemu -c /path/to/bus.sock bus/catalogue.dbc
 
 work unchanged. Message timestamps are simulation time in seconds (the hub's delivery time),
 so a log taken in lockstep lines up with the run's MCAP. Frames sent from python-can are queued
@@ -63,6 +63,7 @@ class FswemuBus(BusABC):
         self._pending: deque[Message] = deque()
         self._fd = fd
         super().__init__(channel=channel, **kwargs)
+        self._can_protocol = can.CanProtocol.CAN_FD if fd else can.CanProtocol.CAN_20
 
     def fileno(self) -> int:
         return self._sock.fileno()
@@ -98,7 +99,7 @@ class FswemuBus(BusABC):
         for _ in range(count):
             if off + FRAME_HEADER_SIZE > len(pkt):
                 break
-            t_ns, _tq, _seq, can_id, flags, length, _sender, _r = FRAME_HEADER.unpack_from(pkt, off)
+            t_ns, _tq, _seq, can_id, flags, length, sender, _r = FRAME_HEADER.unpack_from(pkt, off)
             off += FRAME_HEADER_SIZE
             data = pkt[off : off + length]
             off += length
@@ -115,12 +116,23 @@ class FswemuBus(BusABC):
                     dlc=length,
                     data=data,
                     channel=self.channel,
-                    is_rx=True,
+                    is_rx=sender != self._node.node_id,  # our own, echoed with receive_own_messages
                 )
             )
         return out
 
     def send(self, msg: Message, timeout: float | None = None) -> None:
+        if self._is_shutdown:
+            raise CanOperationError(f"fswemu bus: {self.channel} is shut down")
+        # what no CAN controller puts on a wire is refused here, by name, not forwarded to every node
+        top = 0x1FFFFFFF if msg.is_extended_id else 0x7FF
+        if not 0 <= msg.arbitration_id <= top:
+            kind = "29-bit" if msg.is_extended_id else "11-bit"
+            raise CanOperationError(f"arbitration id {msg.arbitration_id:#x} is not a {kind} CAN identifier")
+        if not msg.is_fd and (msg.bitrate_switch or msg.error_state_indicator):
+            raise CanOperationError("bit rate switch and error state indicator exist in CAN FD frames only")
+        if msg.is_fd and msg.is_remote_frame:
+            raise CanOperationError("CAN FD has no remote frames")
         flags = (
             (FLAG_EXTENDED if msg.is_extended_id else 0)
             | (FLAG_REMOTE if msg.is_remote_frame else 0)

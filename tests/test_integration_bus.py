@@ -131,6 +131,13 @@ def test_python_can_round_trip_through_the_hub(hub: tuple[Path, subprocess.Popen
         assert m2.is_fd and m2.bitrate_switch and m2.is_extended_id and bytes(m2.data) == bytes(range(12))
         assert m2.timestamp > m1.timestamp  # the second frame waited for the first on the wire
         assert a.recv(timeout=0.2) is None  # no echo unless receive_own_messages
+        assert m1.is_rx
+    with can.Bus(interface="fswemu", channel=str(path), receive_own_messages=True) as own:
+        own.send(can.Message(arbitration_id=0x201, data=bytes(8), is_extended_id=False))
+        echo = own.recv(timeout=5)
+        assert echo is not None and echo.arbitration_id == 0x201 and not echo.is_rx  # our own frame, not received
+    with pytest.raises(can.CanOperationError, match="is shut down"):
+        own.send(can.Message(arbitration_id=0x201, data=bytes(8), is_extended_id=False))
 
 
 def test_a_frame_no_can_controller_could_send_is_refused_and_never_stops_the_hub(
@@ -142,6 +149,16 @@ def test_a_frame_no_can_controller_could_send_is_refused_and_never_stops_the_hub
     with can.Bus(interface="fswemu", channel=str(path)) as a, can.Bus(interface="fswemu", channel=str(path)) as b:
         with pytest.raises(can.CanOperationError, match="a CAN FD frame carries one of"):
             a.send(can.Message(arbitration_id=0x10, data=bytes(9), is_fd=True))
+        for bad, says in (
+            (can.Message(arbitration_id=0x1234, is_extended_id=False), "0x1234 is not a 11-bit CAN identifier"),
+            (can.Message(arbitration_id=0x3FFFFFFF, is_extended_id=True), "is not a 29-bit CAN identifier"),
+            (can.Message(arbitration_id=-1, is_extended_id=False, check=False), "-0x1 is not a 11-bit"),
+            (can.Message(arbitration_id=0x10, bitrate_switch=True), "exist in CAN FD frames only"),
+            (can.Message(arbitration_id=0x10, is_fd=True, is_remote_frame=True, check=False), "no remote frames"),
+        ):
+            with pytest.raises(can.CanOperationError, match=says):
+                a.send(bad)
+        assert a.protocol == can.CanProtocol.CAN_FD
         # the same frame past the plugin, straight on the hub's socket: dropped as malformed, the hub serves on
         a._sock.send(pack_frames(a._node.node_id, [(TQ_NOW, 0x10, FLAG_FD, bytes(9))]))  # type: ignore[attr-defined]
         a.send(can.Message(arbitration_id=0x200, data=bytes(8), is_extended_id=False))
