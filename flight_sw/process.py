@@ -28,7 +28,7 @@ from flight_sw.executive.timesource import (
     TimeSource,
     expected_inputs,
 )
-from flight_sw.mavlink.link import MavlinkLink
+from flight_sw.mavlink.link import MavlinkLink, url_problem
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -130,6 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     if link is not None:
         link.close(t_end)  # its last packets (the end's STATUSTEXT, a final HEARTBEAT) before the last flush
     ex.finish(t_end)
+    link_final = {"mavlink": link.summary()} if link is not None else _link_failure(notes, fsw.tasks.get("mavlink"))
     tel.put(
         pack_json(
             REC_FINAL,
@@ -144,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
                 "ok": end.ok,
                 "end": end.text,
                 "task_results": fsw.task_summaries(),
-                **({"mavlink": link.summary()} if link is not None else {}),
+                **link_final,
                 "stopped_by_ground": ex.stop_reason is not None,
             },
         )
@@ -155,6 +156,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"fswemu fsw: stopping: {end.text}", file=sys.stderr)
         return 3
     return 0
+
+
+def _link_failure(notes: list[tuple[str, str, int]], task: object) -> dict[str, object]:
+    """A ground link that did not open, for the final record: fswemu run says it (summary.json warnings)."""
+    why = next((text for name, text, _level in notes if name == "mavlink_unavailable"), None)
+    if why is None or not isinstance(task, MavlinkTask):
+        return {}
+    return {"mavlink": {"url": task.cfg["url"], "error": why}}
 
 
 def _ground_link(
@@ -182,8 +191,11 @@ def _ground_link(
             guard_ns=spin_ns + 100_000,
             nodes_by_id={**node.nodes, FSW_NODE_ID: "fsw", PLANT_NODE_ID: "plant"},
         )
-    except OSError as exc:  # the run goes on without a ground link
-        notes.append(("mavlink_unavailable", f"no ground link on {task.cfg['url']}: {exc}", EVENT_WARNING))
+    except OSError as exc:
+        # fswemu run refused a URL that could not open (link.check_ground_link); this is a port taken since,
+        # and the flight software flies on without its ground link: an event here, a warning of the run
+        why = f"no ground link on {task.cfg['url']}: {url_problem(task.cfg['url'], exc)}"
+        notes.append(("mavlink_unavailable", why, EVENT_WARNING))
         return None
     notes.append(
         (

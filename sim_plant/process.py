@@ -71,6 +71,11 @@ def model_sections() -> dict[str, dict[str, Field]]:
 _AIRCRAFT_SENSED = {"AIR_RATES": ("p", "r"), "AIR_DATA": ("a_y", "beta_dot")}
 
 
+def _is_zero(v: Any) -> bool:
+    # a value that is no number is not judged here: the model refuses it by name when it is built
+    return isinstance(v, int | float) and not isinstance(v, bool) and v == 0
+
+
 def noise_free_sensor_messages(resolved: dict[str, Any]) -> dict[str, str]:
     """Sensor messages whose every value comes without noise, and why (the scenario key that says so).
 
@@ -85,7 +90,7 @@ def noise_free_sensor_messages(resolved: dict[str, Any]) -> dict[str, str]:
         for msg, quantities in _AIRCRAFT_SENSED.items():
             if not cfg["noise"]:
                 out[msg] = "[aircraft] noise = false"
-            elif all(float(cfg["noise_std"].get(q, 0.0)) == 0.0 for q in quantities):
+            elif all(_is_zero(cfg["noise_std"].get(q, 0.0)) for q in quantities):
                 out[msg] = f"[aircraft] noise_std of {' and '.join(quantities)} = 0"
     if "robot" in models:
         from sim_plant.robot.model import SECTION as ROBOT

@@ -326,6 +326,17 @@ def test_passive_link_all_scenario_and_disabled_link(tmp_path: Path, ground: Gro
     assert {"ATTITUDE", "LOCAL_POSITION_NED", "SYS_STATUS", "SYSTEM_TIME", "TIMESYNC"} <= {m["msg"] for m in tx}
     st = next(m for m in tx if m["msg"] == "SYSTEM_TIME")
     assert st["fields"]["time_unix_usec"] == st["t_ns"] // 1000  # simulation time
+    # LOCAL_POSITION_NED: from the pad, Earth-fixed (not geocentric and inertial: z -6378 km, 465 m/s at rest)
+    ned = [m["fields"] for m in tx if m["msg"] == "LOCAL_POSITION_NED"]
+    first, last = ned[0], ned[-1]
+    assert first["time_boot_ms"] < 100  # at lift-off, on the pad
+    assert max(abs(first[k]) for k in ("x", "y", "z")) < 0.05 and max(abs(first[k]) for k in ("vx", "vy", "vz")) < 0.05
+    # a vertical climb for the first seconds: up (z < 0), faster and faster, hardly any horizontal motion
+    assert -100.0 < last["z"] < -20.0 and last["vz"] < -30.0 and abs(last["x"]) + abs(last["y"]) < 0.5
+    assert all(b["z"] < a["z"] for a, b in itertools.pairwise(ned[1:]))
+    for a, b in itertools.pairwise(ned):  # the velocity is the rate of the position, in the same frame
+        dt = (b["time_boot_ms"] - a["time_boot_ms"]) / 1000
+        assert b["z"] - a["z"] == pytest.approx(dt * (a["vz"] + b["vz"]) / 2, abs=0.1)
     assert (out / "run.tlog").stat().st_size > 0
     off = tmp_path / "off"
     r = fswemu("run", str(LATERAL), "--out", str(off), "--duration", "2", "-q", "--set", "mavlink.enabled=false")
@@ -335,6 +346,120 @@ def test_passive_link_all_scenario_and_disabled_link(tmp_path: Path, ground: Gro
     assert "mavlink" not in load_json(off / "summary.json")
     r = fswemu("run", str(LATERAL), "--out", str(off), "-q", "--set", 'mavlink.url="tcp:1.2.3.4"')
     assert r.returncode == 2 and "udpout:HOST:PORT" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_udpout_sequence_numbers_replies_and_timesync(tmp_path: Path, ground: Ground) -> None:
+    """seq advances by one a packet (no loss for a ground station on a clean link, consecutive in the tlog);
+    udpout answers at the configured address, as pymavlink's udpout; a TIMESYNC answer names the requester."""
+    out = tmp_path / "seq"
+    proc = _start(out, str(LATERAL), "--duration", "60", "--set", ground.url)
+    other = None
+    try:
+        ground.wait("HEARTBEAT", timeout=30)
+        assert ground.command(MAV_CMD_DO_PAUSE_CONTINUE, 0).result == MAV_RESULT_ACCEPTED
+        # another port asks: the answer goes to the configured ground station, none to the asker
+        (fsw_host, fsw_port) = next(iter(ground.m.clients))
+        other = mavutil.mavlink_connection(
+            f"udpout:{fsw_host}:{fsw_port}", source_system=254, source_component=1, dialect="common"
+        )
+        other.mav.param_request_read_send(1, 1, b"LAT_LIM_YAW", -1)
+        assert ground.wait("PARAM_VALUE", param_id="LAT_LIM_YAW").param_value == pytest.approx(3.0)
+        ground.m.mav.timesync_send(0, 123_456)
+        reply = ground.wait("TIMESYNC", ts1=123_456)
+        assert reply.tc1 > 0
+        # common.xml's extension fields after tc1, ts1: target_system, target_component of the requester
+        payload = bytes(reply.get_msgbuf())[10:-2]
+        assert len(payload) == 18 and tuple(payload[16:]) == (255, 190)
+        assert other.recv_match(blocking=True, timeout=1.0) is None
+        assert ground.command(MAV_CMD_DO_PAUSE_CONTINUE, 1).result == MAV_RESULT_ACCEPTED
+        ground.wait("HEARTBEAT", timeout=30, system_status=mav.MAV_STATE_POWEROFF)  # the last packet but its text
+        err = _finish(proc)
+    finally:
+        stop(proc)
+        if other is not None:
+            other.close()
+    assert proc.returncode == 0, err
+    while ground.m.recv_match(blocking=True, timeout=0.3) is not None:
+        pass
+    assert ground.m.mav_count > 1000 and ground.m.mav_loss == 0
+    sent = [m for m in _tlog(out / "run.tlog") if m.get_srcSystem() == 1]
+    seqs = [m.get_seq() for m in sent]
+    assert seqs[0] == 0 and len(seqs) > 256 and all(b == (a + 1) % 256 for a, b in itertools.pairwise(seqs))
+
+
+def _free_udp_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_udpin_only_mavlink_takes_the_stream_over(tmp_path: Path) -> None:
+    """udpin: the ground station that spoke MAVLink gets the telemetry; garbage from another port does not divert it."""
+    import socket
+
+    port = _free_udp_port()
+    out = tmp_path / "udpin"
+    proc = _start(out, str(LATERAL), "--duration", "120", "--set", f'mavlink.url="udpin:127.0.0.1:{port}"')
+    gs = mavutil.mavlink_connection(
+        f"udpout:127.0.0.1:{port}", source_system=255, source_component=190, dialect="common"
+    )
+    junk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    junk.bind(("127.0.0.1", 0))
+    junk.settimeout(2.5)
+    try:
+        deadline = time.monotonic() + 30
+        hb = None
+        while hb is None and time.monotonic() < deadline:  # the link sends nothing until it has heard from us
+            gs.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            hb = gs.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+        assert hb is not None, "no HEARTBEAT from the flight software"
+        gs.mav.command_long_send(1, 1, MAV_CMD_DO_PAUSE_CONTINUE, 0, 0, 0, 0, 0, 0, 0, 0)
+        assert gs.recv_match(type="COMMAND_ACK", blocking=True, timeout=10).result == MAV_RESULT_ACCEPTED
+        junk.sendto(b"not MAVLink at all", ("127.0.0.1", port))
+        # held: a STANDBY HEARTBEAT each wall second, still to the ground station, none to the garbage's port
+        hb = None
+        deadline = time.monotonic() + 5
+        while hb is None and time.monotonic() < deadline:
+            m = gs.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+            if m is not None and m.system_status == mav.MAV_STATE_STANDBY:
+                hb = m
+        assert hb is not None, "the stream went elsewhere"
+        with pytest.raises(TimeoutError):
+            junk.recvfrom(65536)
+        gs.mav.command_long_send(1, 1, MAV_CMD_DO_FLIGHTTERMINATION, 0, 1, 0, 0, 0, 0, 0, 0)
+        err = _finish(proc)
+    finally:
+        stop(proc)
+        gs.close()
+        junk.close()
+    assert proc.returncode == 0, err
+    rx = _topic(out / "run.mcap", "/mavlink/rx")
+    assert any(m["msg"] == "BAD_DATA" for m in rx) and any(m["msg"] == "COMMAND_LONG" for m in rx)
+
+
+def test_ground_link_that_cannot_open_stops_the_run(tmp_path: Path) -> None:
+    """A udpin port in use, an address not this host's: exit 2 before anything starts, the key named."""
+    import socket
+
+    out = tmp_path / "busy"
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
+        busy.bind(("127.0.0.1", 0))
+        port = busy.getsockname()[1]
+        r = fswemu("run", str(LATERAL), "--out", str(out), "-q", "--set", f'mavlink.url="udpin:127.0.0.1:{port}"')
+        assert r.returncode == 2 and "Traceback" not in r.stderr
+        (line,) = [x for x in r.stderr.splitlines() if x.startswith("fswemu run:")]
+        assert "[mavlink] url" in line and f"port {port} on 127.0.0.1 is in use" in line
+        assert not (out / "run.mcap").exists()  # nothing started
+        # the link disabled: the port is none of the run's business
+        r = fswemu(
+            "run", str(LATERAL), "--out", str(out), "-q", "--duration", "1",
+            "--set", f'mavlink.url="udpin:127.0.0.1:{port}"', "--set", "mavlink.enabled=false",
+        )  # fmt: skip
+        assert r.returncode == 0, r.stderr
+    r = fswemu("run", str(LATERAL), "--out", str(out), "-q", "--set", 'mavlink.url="udpin:192.0.2.1:14551"')
+    assert r.returncode == 2 and "192.0.2.1 is not an address of this host" in r.stderr and "Traceback" not in r.stderr
 
 
 # -- the parts alone ------------------------------------------------------------------------------------------
@@ -535,3 +660,70 @@ def test_statustext_chunks() -> None:
     assert b"".join(chunks).decode().startswith("budget_overrun: lateral_law took 3016 µs")  # whole characters
     assert text_chunks("x" * 100) == [b"x" * 50, b"x" * 50, b""]  # a full last chunk is terminated
     assert text_chunks("y" * 500)[-1].endswith(b"...")
+
+
+def test_ground_link_check_and_the_fallback_warning(monkeypatch: pytest.MonkeyPatch) -> None:
+    """check_ground_link refuses what cannot open; a link lost after the check is a warning of the run."""
+    import socket
+    from types import SimpleNamespace
+
+    from bus.schema import ConfigError
+    from bus.telemetry import TelemetryLink
+    from flight_sw.mavlink.link import check_ground_link
+    from flight_sw.process import _ground_link, _link_failure
+    from tools.run import run_warnings
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
+        busy.bind(("127.0.0.1", 0))
+        port = busy.getsockname()[1]
+        ex, cat = _lateral_executive(f'mavlink.url="udpin:127.0.0.1:{port}"')
+        task = ex.tasks["mavlink"]
+        with pytest.raises(ConfigError, match=rf"\[mavlink\] url = .*port {port} on 127.0.0.1 is in use"):
+            check_ground_link(task)
+        # taken between the check and the flight software's start: it flies on, and fswemu run says so
+        notes: list[tuple[str, str, int]] = []
+        link = _ground_link(ex, task, cat, SimpleNamespace(nodes={}), TelemetryLink(None), None, 0, notes)
+        assert link is None and [n[0] for n in notes] == ["mavlink_unavailable"]
+        final = _link_failure(notes, task)
+        (warning,) = run_warnings({"mavlink": final["mavlink"]}, 500_000)
+        assert f"no ground link on udpin:127.0.0.1:{port}: port {port}" in warning
+    assert _link_failure([], task) == {} and run_warnings({}, 500_000) == []
+
+    def no_such_host(*_a: Any, **_k: Any) -> Any:
+        raise socket.gaierror(socket.EAI_NONAME, "Name or service not known")
+
+    ex, _cat = _lateral_executive('mavlink.url="udpout:gcs.example:14550"')
+    monkeypatch.setattr(socket, "getaddrinfo", no_such_host)
+    with pytest.raises(ConfigError, match=r"cannot resolve the host 'gcs\.example'"):
+        check_ground_link(ex.tasks["mavlink"])
+    ex, _cat = _lateral_executive('mavlink.url="udpout:gcs.example:14550"', "mavlink.enabled=false")
+    check_ground_link(ex.tasks["mavlink"])  # not opened, not checked
+
+
+def test_local_ned_is_earth_fixed_from_the_pad() -> None:
+    """A point fixed on the Earth stays put in LOCAL_POSITION_NED, however far the Earth has turned."""
+    import math
+
+    from flight_sw.apps.mavlink.task import LaunchSite, local_ned
+
+    site = LaunchSite(math.radians(-2.3045), math.radians(65.0996))
+    w, lat, az = site.omega, site.latitude, site.azimuth
+    k = (math.sin(lat), math.cos(az) * math.cos(lat), math.sin(az) * math.cos(lat))
+    r_pad = 6_378_102.0
+    # 100 m north, 50 m east, 20 m up of the pad, in L at lift-off (north = (0, cos az, sin az), east = (0, sin az,
+    # -cos az), up = x)
+    p0 = (r_pad + 20.0, 100 * math.cos(az) + 50 * math.sin(az), 100 * math.sin(az) - 50 * math.cos(az))
+
+    def turned(u: tuple[float, ...], a: float) -> tuple[float, float, float]:
+        c, s = math.cos(a), math.sin(a)
+        kd = sum(ki * ui for ki, ui in zip(k, u, strict=True)) * (1 - c)
+        kxu = (k[1] * u[2] - k[2] * u[1], k[2] * u[0] - k[0] * u[2], k[0] * u[1] - k[1] * u[0])
+        return (u[0] * c + kxu[0] * s + k[0] * kd, u[1] * c + kxu[1] * s + k[1] * kd, u[2] * c + kxu[2] * s + k[2] * kd)
+
+    for t in (0.0, 10.0, 600.0):
+        r = turned(p0, w * t)
+        v = (w * (k[1] * r[2] - k[2] * r[1]), w * (k[2] * r[0] - k[0] * r[2]), w * (k[0] * r[1] - k[1] * r[0]))
+        assert math.hypot(*v) > 400.0  # inertially, it moves with the Earth's surface
+        n, e, d, vn, ve, vd = local_ned(r, v, t, site, r_pad)
+        assert (n, e, d) == pytest.approx((100.0, 50.0, -20.0), abs=1e-6)
+        assert (vn, ve, vd) == pytest.approx((0.0, 0.0, 0.0), abs=1e-9)

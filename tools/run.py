@@ -72,10 +72,13 @@ def run_warnings(summary: dict[str, Any], bitrate: int) -> list[str]:
             f"bus load {load:.1f} %: the bus cannot carry this traffic at {bitrate} bit/s, "
             f"its queues grew for the whole run{worst}; 'fswemu bus analyze' bounds each message"
         )
+    link_error = (summary.get("mavlink") or {}).get("error")
+    if link_error:  # checked before the start; a port taken since then: the run flew without its ground link
+        out.append(f"{link_error}; the run went on without it")
     return out
 
 
-def _check_channel(channel: str) -> None:
+def _check_channel(channel: str, rates: tuple[int, int]) -> None:
     """Refuse a --channel with no hub behind it, as bad input: nothing started, nothing written."""
     try:
         mode = os.stat(channel).st_mode
@@ -203,11 +206,15 @@ class Runner:
                 r["bus"]["dbc"], period_overrides_ms=r["bus"]["periods_ms"], offsets_ms=r["bus"].get("offsets_ms")
             )
             self.fsw = build_flight_software(r, self.catalogue)
+            from flight_sw.mavlink.link import check_ground_link
+
+            check_ground_link(self.fsw.tasks.get("mavlink"))  # a port in use, a host that does not resolve: exit 2
             Plant(r, self.catalogue)  # builds every model: validates the plant's sections now, not in a child
         except (ConfigError, CatalogueError) as exc:
             msg = str(exc)
             raise ConfigError(msg if msg.startswith("/") else f"{opts.scenario}: {msg}") from None
         self.children: dict[str, Child] = {}
+        self.pre_start_frames = 0  # frames on a shared bus before this run's start: counted, not logged
         self.progress = opts.progress if opts.progress is not None else sys.stderr.isatty()
         self.mode = r["run"]["mode"]
 

@@ -24,14 +24,17 @@ so simulation time stands still while the link keeps answering and sends a HEART
 from __future__ import annotations
 
 import contextlib
+import errno
 import ipaddress
 import select
 import socket
+import struct
 import time
 from collections import deque
 from collections.abc import Callable, Mapping
 from typing import Any
 
+from bus.schema import ConfigError
 from bus.telemetry import MAV_RX, MAV_TX, REC_UPLINK, TelemetryLink, pack_json, pack_mavlink
 from flight_sw.apps.mavlink.task import (
     CUSTOM_MODE_ENDED,
@@ -75,6 +78,76 @@ POLL_WALL_NS = 1_000_000
 DATAGRAM = 1200  # packets of one frame go in one datagram up to this size (one sendto, not one per packet)
 QUEUE = 64  # per queue; telemetry drops its oldest, STATUSTEXT counts what it could not take
 HIST_BINS = 50_000  # post-frame time histogram: 0.1 µs bins up to 5 ms
+# TIMESYNC with common.xml's extension fields target_system, target_component (uint8 each, after tc1, ts1):
+# pymavlink 2.4.50's generated dialect predates them, so the reply's payload is packed here. The CRC extra
+# covers base fields only (34 either way), and an older parser drops the extra bytes.
+TIMESYNC_REPLY = struct.Struct("<qqBB")
+
+
+def _address(host: str, port: int) -> tuple[int, tuple[Any, ...]]:
+    """(family, socket address) of a URL's host: IPv4 first (what ground stations listen on by default),
+    IPv6 only for a host without an IPv4 address (``::1``, ``[::1]``)."""
+    host = host.removeprefix("[").removesuffix("]")
+    err: OSError = socket.gaierror(socket.EAI_NONAME, "Name or service not known")
+    for family in (socket.AF_INET, socket.AF_INET6):
+        try:
+            info = socket.getaddrinfo(host, port, family, socket.SOCK_DGRAM)
+        except socket.gaierror as exc:
+            err = exc
+            continue
+        return int(info[0][0]), tuple(info[0][4])
+    raise err
+
+
+def open_socket(url: str) -> tuple[socket.socket, tuple[Any, ...] | None]:
+    """The link's non-blocking socket for ``url`` and the address it sends to (udpin: None until a ground
+    station has spoken). OSError: the host does not resolve, the address is not this host's, the port is taken."""
+    kind, host, port = parse_url(url)
+    family, addr = _address(host, port)
+    sock = socket.socket(family, socket.SOCK_DGRAM)
+    try:
+        sock.setblocking(False)  # sending must never wait: a full buffer drops the packet instead
+        if kind == "udpin":
+            # no SO_REUSEADDR: a port another program holds must fail here, not share its datagrams
+            sock.bind(addr)
+            return sock, None
+        loopback = ipaddress.ip_address(str(addr[0]).split("%")[0]).is_loopback
+        if family == socket.AF_INET6:
+            sock.bind(("::1" if loopback else "::", 0))
+        else:
+            sock.bind(("127.0.0.1" if loopback else "0.0.0.0", 0))
+        return sock, addr
+    except OSError:
+        sock.close()
+        raise
+
+
+def url_problem(url: str, exc: OSError) -> str:
+    """Why the link cannot open on ``url``, in a user's words."""
+    kind, host, port = parse_url(url)
+    if isinstance(exc, socket.gaierror):
+        return f"cannot resolve the host {host!r} ({exc.strerror or exc})"
+    if exc.errno == errno.EADDRINUSE:
+        return f"port {port} on {host} is in use (another program listens there: choose another port)"
+    if exc.errno == errno.EADDRNOTAVAIL:
+        return f"{host} is not an address of this host ({kind} listens on one of its own, e.g. 127.0.0.1 or 0.0.0.0)"
+    return f"cannot open the socket ({exc.strerror or exc})"
+
+
+def check_ground_link(task: object) -> None:
+    """Refuse, before any process starts, a ground link that could not open: ConfigError naming the key.
+
+    Resolving the host tells most; only binding tells that a udpin port is taken, so udpin binds it and lets
+    it go at once (the flight software binds it again moments later). Without the mavlink task, or with
+    [mavlink] enabled = false, there is nothing to check (replay and Monte Carlo never call this)."""
+    if not isinstance(task, MavlinkTask) or not task.cfg["enabled"]:
+        return
+    url = task.cfg["url"]
+    try:
+        sock, _peer = open_socket(url)
+    except OSError as exc:
+        raise ConfigError(f"[mavlink] url = {url!r}: {url_problem(url, exc)}") from None
+    sock.close()
 
 
 def text_chunks(text: str) -> list[bytes]:
@@ -94,6 +167,17 @@ def text_chunks(text: str) -> list[bytes]:
     if len(out) > 1 and len(out[-1]) == STATUSTEXT_LEN:
         out.append(b"")  # the spec's terminator when the last chunk is full
     return out
+
+
+class _TimesyncReply:
+    """A TIMESYNC reply with its extension fields (TIMESYNC_REPLY): packs like an encoder's message."""
+
+    def __init__(self, msg: Any, payload: bytes) -> None:
+        self.msg = msg
+        self.payload = payload
+
+    def pack(self, mav: Any) -> bytes:
+        return bytes(self.msg._pack(mav, self.msg.crc_extra, self.payload))
 
 
 class MavlinkLink:
@@ -120,20 +204,11 @@ class MavlinkLink:
         self.realtime = sim_clock is not None
         self.guard_ns = guard_ns
         self.mav = common.MAVLink(None, srcSystem=cfg["system_id"], srcComponent=cfg["component_id"])
-        self.kind, host, port = parse_url(cfg["url"])
+        self.kind = parse_url(cfg["url"])[0]
         self.url = cfg["url"]
-        info = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4]
-        addr = (str(info[0]), int(info[1]))
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setblocking(False)  # sending must never wait: a full buffer drops the packet instead
-        self.peer: tuple[str, int] | None
-        if self.kind == "udpin":
-            self.sock.bind(addr)
-            self.peer = None  # the ground station's address, once it has sent something
-        else:
-            loopback = ipaddress.ip_address(addr[0]).is_loopback
-            self.sock.bind(("127.0.0.1" if loopback else "0.0.0.0", 0))
-            self.peer = (addr[0], addr[1])
+        # udpin: peer is the ground station's address once it has sent MAVLink; udpout: the configured one,
+        # for everything (as pymavlink's udpout: a request from another port is answered there too)
+        self.sock, self.peer = open_socket(self.url)
         self.params = ParamTable.collect(ex)
         self.handler = UplinkHandler(
             context_for(
@@ -215,6 +290,8 @@ class MavlinkLink:
         for name, args in probe:
             getattr(warm, f"{name.lower()}_encode")(*args).pack(warm)
             self._encoders.setdefault(name, getattr(self.mav, f"{name.lower()}_encode"))
+        self._encoders["TIMESYNC_REPLY"] = self._timesync_reply
+        self._timesync_reply(0, 0, 255, 190).pack(warm)
         self.handler.parse(bytes(warm.param_request_list_encode(0, 0).pack(warm)))
         decimal32(0.5)
         text_chunks("µ")
@@ -290,20 +367,22 @@ class MavlinkLink:
                 return
             except OSError:
                 return  # e.g. an ICMP error reported on the socket: nothing to read this time
-            if self.kind == "udpin":
-                self.peer = addr
             msgs = self.handler.parse(data)
             if not msgs:
                 self.stats["rx_bad"] += 1
                 self._record(MAV_RX, bytes(data))
                 continue
+            if self.kind == "udpin":
+                # only a ground station takes the stream over: stray bytes to the port must not divert it
+                self.peer = addr
             for m in msgs:
                 self.stats["rx_packets"] += 1
                 self._record(MAV_RX, bytes(m.get_msgbuf()))
+                src = (int(m.get_srcSystem()), int(m.get_srcComponent()))
                 for action in self.handler.handle(m):
-                    self._perform(action, k)
+                    self._perform(action, k, src)
 
-    def _perform(self, a: Action, k: int) -> None:
+    def _perform(self, a: Action, k: int, src: tuple[int, int] = (0, 0)) -> None:
         ex = self.ex
         frame = k + 1  # the first frame that sees it
         t_apply = frame * ex.period_ns
@@ -319,7 +398,7 @@ class MavlinkLink:
                 self.stats["param_refusals"] += 1
         elif isinstance(a, TimesyncReply):
             now = self.sim_clock() if self.sim_clock is not None else self._now
-            self.replies.append(("TIMESYNC", (now, a.ts1)))
+            self.replies.append(("TIMESYNC_REPLY", (now, a.ts1, *src)))  # addressed to the requester
         elif isinstance(a, Hold):
             self.stats["commands"] += 1
             self.handler.held = True
@@ -417,14 +496,22 @@ class MavlinkLink:
         finally:
             self._flush()
 
+    def _timesync_reply(self, tc1: int, ts1: int, target_system: int, target_component: int) -> _TimesyncReply:
+        return _TimesyncReply(
+            self.mav.timesync_encode(tc1, ts1), TIMESYNC_REPLY.pack(tc1, ts1, target_system, target_component)
+        )
+
     def _tx(self, m: Message) -> None:
+        if self.peer is None:
+            return  # udpin, no ground station yet: nothing packed, so no sequence number used
         name, args = m
         enc = self._encoders.get(name)
         if enc is None:
             enc = self._encoders[name] = getattr(self.mav, f"{name.lower()}_encode")
         buf = bytes(enc(*args).pack(self.mav))
-        if self.peer is None:
-            return  # udpin, no ground station yet
+        # pymavlink advances seq only in MAVLink.send(), which the link does not use (one datagram a frame):
+        # as send() does, after packing; a ground station counts a gap in seq as lost packets
+        self.mav.seq = (self.mav.seq + 1) % 256
         if len(self._out) + len(buf) > DATAGRAM:
             self._flush()
         # MAVLink over UDP is a byte stream cut into datagrams: ground stations parse several packets in one

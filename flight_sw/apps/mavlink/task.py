@@ -120,7 +120,18 @@ NAMED_VALUES = (
     ("t_flight", "NAV_VEL_Z.t_flight", "model:launch_vehicle"),
 )
 LV_ATTITUDE = ("NAV_ATT.theta", "NAV_ATT.psi", "NAV_ATT.spin_rate")
-LV_POSITION = ("NAV_POS_XY.x", "NAV_POS_XY.y", "NAV_POS_Z.z", "NAV_VEL_XY.vx", "NAV_VEL_XY.vy", "NAV_VEL_Z.vz")
+LV_POSITION = (
+    "NAV_POS_XY.x",
+    "NAV_POS_XY.y",
+    "NAV_POS_Z.z",
+    "NAV_VEL_XY.vx",
+    "NAV_VEL_XY.vy",
+    "NAV_VEL_Z.vz",
+    "NAV_VEL_Z.t_flight",  # the samples' time since lift-off: how far the Earth has turned under the launch frame
+)
+# The Earth's rotation rate (IERS conventional, the value sim_plant/launch_vehicle/vls.toml flies): the mission
+# file carries the site's latitude and the azimuth, not this constant.
+OMEGA_EARTH = 7.2921159e-5
 AIR_ATTITUDE = ("AIR_RATES.p", "AIR_RATES.r")
 ROBOT_TIP = ("ROBOT_TIP.x", "ROBOT_TIP.y")
 ROBOT_QREF = ("ROBOT_QREF.q1c", "ROBOT_QREF.q2c")
@@ -147,6 +158,72 @@ def _u16(v: int) -> int:
 
 
 @dataclass(frozen=True)
+class LaunchSite:
+    """The pad, as the onboard mission data gives it (flight_sw/apps/guidance/mission.py): what turns the
+    navigation's launch frame L (inertial, origin the Earth's centre, x up at the pad, y downrange at the
+    launch azimuth, z = x cross y; flight_sw/apps/guidance/frames.py) into a local NED frame at the pad."""
+
+    latitude: float  # geocentric, rad
+    azimuth: float  # launch azimuth, rad from north towards east
+    omega: float = OMEGA_EARTH
+
+    @classmethod
+    def from_mission(cls, path: Path) -> LaunchSite:
+        from flight_sw.apps.guidance.mission import load_mission
+
+        m = load_mission(path)
+        return cls(m.site_latitude, m.launch_azimuth)
+
+
+def _rotate_back(u: Sequence[float], k: Sequence[float], c: float, s: float) -> tuple[float, float, float]:
+    """u turned by -angle about the unit axis k (Rodrigues; c, s: the angle's cosine and sine)."""
+    kx, ky, kz = k
+    ux, uy, uz = u
+    kd = (kx * ux + ky * uy + kz * uz) * (1.0 - c)
+    return (
+        ux * c - (ky * uz - kz * uy) * s + kx * kd,
+        uy * c - (kz * ux - kx * uz) * s + ky * kd,
+        uz * c - (kx * uy - ky * ux) * s + kz * kd,
+    )
+
+
+def earth_fixed(
+    r: Sequence[float], v: Sequence[float], t_s: float, site: LaunchSite
+) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """Position and velocity in L at t_s since lift-off -> in the Earth-fixed frame that coincides with L at
+    lift-off: the Earth's turn since then taken back (r_ef = R(-w t) r) and its rotation taken out of the
+    velocity (v_ef = R(-w t) (v - w k x r)), k the Earth's axis in L."""
+    sl, cl = math.sin(site.latitude), math.cos(site.latitude)
+    k = (sl, math.cos(site.azimuth) * cl, math.sin(site.azimuth) * cl)
+    w = site.omega
+    vr = (
+        v[0] - w * (k[1] * r[2] - k[2] * r[1]),
+        v[1] - w * (k[2] * r[0] - k[0] * r[2]),
+        v[2] - w * (k[0] * r[1] - k[1] * r[0]),
+    )
+    c, s = math.cos(w * t_s), math.sin(w * t_s)
+    return _rotate_back(r, k, c, s), _rotate_back(vr, k, c, s)
+
+
+def local_ned(
+    r: Sequence[float], v: Sequence[float], t_s: float, site: LaunchSite, pad_radius: float
+) -> tuple[float, float, float, float, float, float]:
+    """LOCAL_POSITION_NED's (x, y, z, vx, vy, vz): north, east, down from the pad (on L's x axis at
+    pad_radius) and the velocity relative to the Earth, along the pad's geocentric north, east and down."""
+    p, u = earth_fixed(r, v, t_s, site)
+    ca, sa = math.cos(site.azimuth), math.sin(site.azimuth)
+    # y = cos(az) north + sin(az) east, z = sin(az) north - cos(az) east (frames.earth_axis_in_launch_frame)
+    return (
+        ca * p[1] + sa * p[2],
+        sa * p[1] - ca * p[2],
+        pad_radius - p[0],
+        ca * u[1] + sa * u[2],
+        sa * u[1] - ca * u[2],
+        -u[0],
+    )
+
+
+@dataclass(frozen=True)
 class _Group:
     """Inputs that make one message: their indices in the task's input tuple."""
 
@@ -165,8 +242,11 @@ class MavlinkTask(Task):
         models: Sequence[str],
         tasks: Sequence[str],
         link_length_m: float = 1.0,
+        site: LaunchSite | None = None,
     ) -> None:
         self.cfg = cfg
+        self.site = site
+        self.pad_radius: float | None = None  # the pad's distance from the Earth's centre: the first fix's
         self.minor_period_ns = minor_period_ns
         self.mav_type = vehicle_type(models)
         self.models = tuple(models)
@@ -195,7 +275,8 @@ class MavlinkTask(Task):
         self.position: tuple[str, _Group] | None = None
         if "launch_vehicle" in models and self.mav_type == MAV_TYPE_ROCKET:
             self.attitude = ("launch_vehicle", take(LV_ATTITUDE))
-            self.position = ("launch_vehicle", take(LV_POSITION))
+            if site is not None:
+                self.position = ("launch_vehicle", take(LV_POSITION))
         elif self.mav_type == MAV_TYPE_FIXED_WING:
             self.attitude = ("aircraft", take(AIR_ATTITUDE))
         elif self.mav_type == MAV_TYPE_GENERIC:
@@ -219,6 +300,13 @@ class MavlinkTask(Task):
         # [plant] models' default is the plant's (sim_plant/process.py): the aircraft
         models = list(resolved.get("plant", {}).get("models", ["aircraft"]))
         length = float(resolved.get("robot", {}).get("link_length_m", 1.0))
+        site = None
+        if "launch_vehicle" in models:
+            # the pad from the mission the launch tasks fly (the guidance's default without one)
+            from flight_sw.apps.guidance.task import DEFAULT_MISSION
+
+            mission = resolved.get("guidance", {}).get("mission") or resolved.get("attitude_ref", {}).get("mission")
+            site = LaunchSite.from_mission(base / str(mission) if mission else DEFAULT_MISSION)
         return cls(
             cfg,
             schedule.task_period_ns("mavlink"),
@@ -226,6 +314,7 @@ class MavlinkTask(Task):
             models,
             schedule.tasks,
             length,
+            site,
         )
 
     def describe(self) -> dict[str, object]:
@@ -236,6 +325,16 @@ class MavlinkTask(Task):
             "mav_type": self.mav_type,
             "rates_hz": {k: self.cfg[f"{k}_hz"] for k in RATE_KEYS},
             "named_values": [n.decode() for n, _i in self.named] + (["tip_err_mm"] if self.tip_error else []),
+            **(
+                {
+                    "local_ned_site": {
+                        "geocentric_latitude_deg": math.degrees(self.site.latitude),
+                        "launch_azimuth_deg": math.degrees(self.site.azimuth),
+                    }
+                }
+                if self.site is not None
+                else {}
+            ),
         }
 
     def step(self, ctx: TaskContext) -> Sequence[Sequence[float] | None]:
@@ -302,9 +401,14 @@ class MavlinkTask(Task):
             kind, g = self.position
             if all(f[i] for i in g.idx):
                 x = [v[i] for i in g.idx]
-                if kind == "launch_vehicle":
-                    # launch frame x up, y downrange, z = x cross y -> north = downrange, east = -z, down = -up
-                    out.append(("LOCAL_POSITION_NED", (ms, x[1], -x[2], -x[0], x[4], -x[5], -x[3])))
+                if kind == "launch_vehicle" and self.site is not None:
+                    r, vel, t_s = (x[0], x[1], x[2]), (x[3], x[4], x[5]), x[6]
+                    if self.pad_radius is None:
+                        # the origin: the pad (L's x axis) at the radius of the first fix, taken at lift-off
+                        # in a nominal run (within millimetres of the pad)
+                        self.pad_radius = earth_fixed(r, vel, t_s, self.site)[0][0]
+                    ned = local_ned(r, vel, t_s, self.site, self.pad_radius)
+                    out.append(("LOCAL_POSITION_NED", (ms, *ned)))
                 else:
                     out.append(("LOCAL_POSITION_NED", (ms, x[0], x[1], 0.0, 0.0, 0.0, 0.0)))
         if named:
