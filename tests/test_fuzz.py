@@ -267,3 +267,13 @@ def test_a_torn_datagram_does_not_swallow_the_next_command() -> None:
         h = commands.example_handler()
         assert h.feed(torn) == []
         assert [type(a).__name__ for a in h.feed(abort)] == ["Reply", "Abort"]
+
+
+@pytest.mark.parametrize(("cases", "timeout_s", "says"), [(0, 10.0, "--cases 0: must be at least 1"),
+                                                          (-5, 10.0, "--cases -5"),
+                                                          (10, -1.0, "--case-timeout -1: must be more than 0 s")])
+def test_a_count_or_timeout_that_runs_nothing_is_refused(
+    cases: int, timeout_s: float, says: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert fuzz.main_fuzz([], cases, 1, timeout_s) == 2
+    assert says in capsys.readouterr().err

@@ -305,3 +305,9 @@ def test_frames_from_before_a_run_are_not_in_its_log(tmp_path: Path, hub: tuple[
     events = [json.loads(d) for _t, _l, d in iter_messages(out / "run.mcap", ["/run/events"])]
     (before,) = [e for e in events if e["name"] == "frames_before_start"]
     assert int(before["message"].split()[0]) > 0 and "are not in this log" in before["message"]
+
+
+def test_a_data_phase_slower_than_the_nominal_rate_is_refused(tmp_path: Path) -> None:
+    r = fswemu("hub", str(tmp_path / "b.sock"), "--bitrate", "1000000", "--data-bitrate", "500000", timeout=30)
+    assert r.returncode == 2 and "--data-bitrate 500000 is below --bitrate 1000000" in r.stderr
+    assert not (tmp_path / "b.sock").exists()

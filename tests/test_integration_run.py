@@ -187,6 +187,7 @@ def test_sigterm_of_the_runner_closes_the_log_and_writes_the_summary(tmp_path: P
         (["--set", "aircraft.x0=[nan, 0, 0, 0]"], "[aircraft] x0[0] = nan must be a finite number"),
         (["--set", "aircraft.noise_std.p=-1"], "[aircraft] noise_std.p = -1 must be at least 0"),
         (["--channel", "/nonexistent/bus.sock"], "--channel /nonexistent/bus.sock: no bus there"),
+        (["--set", "bus.data_bitrate=500000"], "[bus] data_bitrate = 500000 is below bitrate = 1000000"),
         (["--channel", str(REPO / "pyproject.toml")], "pyproject.toml: not a bus socket"),
     ],
 )

@@ -101,6 +101,14 @@ def _cmd_hub(a: argparse.Namespace) -> int:
     def ready() -> None:
         print(f"fswemu hub: serving {a.path} at {a.bitrate} bit/s (Ctrl-C to stop)", file=sys.stderr, flush=True)
 
+    if a.data_bitrate < a.bitrate:
+        print(
+            f"fswemu hub: --data-bitrate {a.data_bitrate} is below --bitrate {a.bitrate}: a CAN FD frame switches to "
+            "its data rate, which is at least the nominal one",
+            file=sys.stderr,
+        )
+        return 2
+
     try:
         return run_hub(
             a.path, bitrate=a.bitrate, data_bitrate=a.data_bitrate, exit_when_empty=a.exit_when_empty, on_ready=ready

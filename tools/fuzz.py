@@ -1151,6 +1151,12 @@ def main_fuzz(names: Sequence[str], cases: int, seed: int | None, case_timeout_s
     def progress(text: str) -> None:
         print(text, file=sys.stderr, flush=True)
 
+    if cases < 1:
+        print(f"fswemu fuzz: --cases {cases}: must be at least 1", file=sys.stderr)
+        return 2
+    if not case_timeout_s > 0:
+        print(f"fswemu fuzz: --case-timeout {case_timeout_s:g}: must be more than 0 s", file=sys.stderr)
+        return 2
     unknown = [n for n in names if n not in TARGETS]
     if unknown:
         print(f"fswemu fuzz: unknown target(s) {', '.join(unknown)}; known: {', '.join(TARGETS)}", file=sys.stderr)

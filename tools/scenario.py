@@ -259,6 +259,11 @@ def resolve(raw: dict[str, Any], p: Path) -> dict[str, Any]:
     scen["dir"] = str(base)
     bus = validate_section(raw.get("bus", {}), BUS_SECTION, "[bus]")
     bus["dbc"] = str((base / bus["dbc"]).resolve()) if bus["dbc"] else str(DEFAULT_DBC)
+    if bus["data_bitrate"] < bus["bitrate"]:
+        raise ConfigError(
+            f"[bus] data_bitrate = {bus['data_bitrate']} is below bitrate = {bus['bitrate']}: a CAN FD frame switches "
+            "to its data rate, which is at least the nominal one"
+        )
     for k, v in bus["periods_ms"].items():
         if isinstance(v, bool) or not isinstance(v, int | float) or v <= 0:
             raise ConfigError(f"[bus] periods_ms.{k} = {v!r} must be a positive number of ms")
