@@ -15,7 +15,7 @@ from typing import Any
 
 import can
 
-from bus.node import BusNode
+from bus.node import BusConnectionError, BusNode
 from bus.wire import (
     FLAG_BRS,
     FLAG_ERROR,
@@ -48,18 +48,31 @@ class Bridge:
         self.running = False
         self.to_can = 0
         self.to_hub = 0
+        self.error: str | None = None  # why the bridge stopped, when one side failed
+        self._failed = threading.Event()
         self._lock = threading.Lock()
 
+    def _fail(self, why: str) -> None:
+        if self.error is None:
+            self.error = why
+        self._failed.set()
+
     def _from_can(self) -> None:
-        while self.running:
-            msg = self.bus.recv(timeout=0.2)
-            if msg is None:
-                continue
-            data = b"" if msg.is_remote_frame else bytes(msg.data)
-            pkt = pack_frames(self.node.node_id, [(TQ_NOW, msg.arbitration_id, _flags(msg), data)])
-            with self._lock:
-                self.node.send_packet(pkt)
-            self.to_hub += 1
+        try:
+            while self.running:
+                msg = self.bus.recv(timeout=0.2)
+                if msg is None:
+                    continue
+                data = b"" if msg.is_remote_frame else bytes(msg.data)
+                pkt = pack_frames(self.node.node_id, [(TQ_NOW, msg.arbitration_id, _flags(msg), data)])
+                with self._lock:
+                    self.node.send_packet(pkt)
+                self.to_hub += 1
+        except (can.CanError, OSError) as exc:
+            # one side gone: the bridge stops whole, not half (a thread's traceback, the hub side still copying)
+            self._fail(f"the python-can bus failed: {exc}")
+        except BusConnectionError as exc:
+            self._fail(f"the hub failed: {exc}")
 
     def serve(self, stop: threading.Event | None = None) -> None:
         """Copy frames until the hub goes away (or ``stop`` is set)."""
@@ -68,7 +81,7 @@ class Bridge:
         reader.start()
         sock = self.node.sock
         try:
-            while stop is None or not stop.is_set():
+            while (stop is None or not stop.is_set()) and not self._failed.is_set():
                 ready, _, _ = select.select([sock], [], [], 0.2)
                 if not ready:
                     continue
@@ -78,17 +91,22 @@ class Bridge:
                 if pkt[0] != PKT_FRAMES:
                     continue
                 for f in iter_frames(pkt):
-                    self.bus.send(
-                        can.Message(
-                            arbitration_id=f.can_id,
-                            data=f.data,
-                            is_extended_id=bool(f.flags & FLAG_EXTENDED),
-                            is_remote_frame=bool(f.flags & FLAG_REMOTE),
-                            is_fd=bool(f.flags & FLAG_FD),
-                            bitrate_switch=bool(f.flags & FLAG_BRS),
-                            dlc=len(f.data),
-                        )
+                    msg = can.Message(
+                        arbitration_id=f.can_id,
+                        data=f.data,
+                        is_extended_id=bool(f.flags & FLAG_EXTENDED),
+                        is_remote_frame=bool(f.flags & FLAG_REMOTE),
+                        is_error_frame=bool(f.flags & FLAG_ERROR),
+                        is_fd=bool(f.flags & FLAG_FD),
+                        bitrate_switch=bool(f.flags & FLAG_BRS),
+                        error_state_indicator=bool(f.flags & FLAG_ESI),
+                        dlc=len(f.data),
                     )
+                    try:
+                        self.bus.send(msg)
+                    except (can.CanError, OSError) as exc:
+                        self._fail(f"the python-can bus failed: {exc}")
+                        break
                     self.to_can += 1
         finally:
             self.running = False
@@ -97,12 +115,21 @@ class Bridge:
                 self.node.close()
 
 
+class BridgeError(RuntimeError):
+    """The bridge stopped because one of its sides failed (the message says which, and why)."""
+
+
 def run_bridge(channel: str, interface: str, can_channel: str, **bus_kwargs: Any) -> int:
     bus = can.Bus(interface=interface, channel=can_channel, **bus_kwargs)
+    bridge: Bridge | None = None
     try:
-        Bridge(channel, bus, name=f"bridge-{interface}").serve()
+        bridge = Bridge(channel, bus, name=f"bridge-{interface}")
+        bridge.serve()
     except KeyboardInterrupt:
         pass
     finally:
-        bus.shutdown()
+        with contextlib.suppress(Exception):
+            bus.shutdown()
+    if bridge is not None and bridge.error is not None:
+        raise BridgeError(f"{bridge.error} ({bridge.to_can} frames to {interface}, {bridge.to_hub} to the hub)")
     return 0

@@ -672,6 +672,35 @@ def test_bridge_copies_frames_both_ways_to_a_python_can_bus(bus: Bus) -> None:
     assert br.to_can == 1 and br.to_hub == 1
 
 
+def test_a_bridge_whose_can_side_fails_stops_whole_and_says_why(bus: Bus) -> None:
+    import threading
+
+    import can
+
+    from bus.bridge import Bridge
+    from bus.wire import FLAG_ERROR, FLAG_ESI, FLAG_FD
+
+    far = can.Bus(interface="virtual", channel="fswemu-bridge-fail")
+    near = can.Bus(interface="virtual", channel="fswemu-bridge-fail")
+    br = Bridge(str(bus.path), near)
+    t = threading.Thread(target=br.serve, daemon=True)
+    t.start()
+    node = bus.node("fsw")
+    try:
+        # an error frame and an FD frame's ESI cross the bridge as what they are
+        node.send_frames([(0, 0x4, FLAG_ERROR, bytes(8)), (0, 0x300, FLAG_FD | FLAG_ESI, bytes(12))])
+        err, esi = far.recv(timeout=5), far.recv(timeout=5)
+        assert err is not None and err.is_error_frame
+        assert esi is not None and esi.is_fd and esi.error_state_indicator
+        near.shutdown()  # the python-can side goes away under the bridge
+        t.join(timeout=5)
+        assert not t.is_alive() and br.error is not None and "the python-can bus failed" in br.error
+    finally:
+        far.shutdown()
+        with contextlib.suppress(Exception):
+            near.shutdown()
+
+
 @pytest.mark.parametrize(("flag", "value"), [("--bitrate", "0"), ("--bitrate", "5"), ("--data-bitrate", "0")])
 def test_fswemu_hub_refuses_a_bit_rate_the_scenarios_would_refuse(tmp_path: Path, flag: str, value: str) -> None:
     from conftest import fswemu

@@ -119,7 +119,7 @@ def _cmd_hub(a: argparse.Namespace) -> int:
 
 
 def _cmd_bridge(a: argparse.Namespace) -> int:
-    from bus.bridge import run_bridge
+    from bus.bridge import BridgeError, run_bridge
     from bus.node import BusConnectionError
 
     kwargs = {"bitrate": a.bitrate} if a.bitrate else {}
@@ -128,6 +128,9 @@ def _cmd_bridge(a: argparse.Namespace) -> int:
     except BusConnectionError as exc:
         print(f"fswemu bridge: {exc}", file=sys.stderr)
         return 2
+    except BridgeError as exc:  # it ran, then one side failed: not a start-up error
+        print(f"fswemu bridge: stopped: {exc}", file=sys.stderr)
+        return 1
     except Exception as exc:  # python-can raises interface-specific errors; the user needs the reason
         print(f"fswemu bridge: cannot open {a.interface} channel {a.can_channel}: {exc}", file=sys.stderr)
         return 2
