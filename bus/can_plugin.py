@@ -48,14 +48,20 @@ class FswemuBus(BusABC):
         receive_own_messages: bool = False,
         name: str = "python-can",
         fd: bool = True,
+        monitor: bool | str = False,
         **kwargs: Any,
     ) -> None:
         if not channel:
             raise CanInitializationError("the fswemu interface needs channel=<hub socket path>")
         self.channel_info = f"fswemu hub {channel}"
         self.channel = str(channel)
+        # a monitor only listens: the hub batches its frames and holds a slow one's backlog apart from the nodes
+        # (a string from a command line's --monitor=true)
+        self._monitor = monitor if isinstance(monitor, bool) else str(monitor).lower() in ("1", "true", "yes")
         try:
-            self._node = BusNode(self.channel, name, receive_own=receive_own_messages)
+            self._node = BusNode(
+                self.channel, name, role="monitor" if self._monitor else "node", receive_own=receive_own_messages
+            )
         except BusConnectionError as exc:
             raise CanInitializationError(str(exc)) from exc
         self._sock = self._node.sock
@@ -124,6 +130,8 @@ class FswemuBus(BusABC):
     def send(self, msg: Message, timeout: float | None = None) -> None:
         if self._is_shutdown:
             raise CanOperationError(f"fswemu bus: {self.channel} is shut down")
+        if self._monitor:
+            raise CanOperationError("fswemu bus: opened as a monitor (monitor=True), which only listens")
         # what no CAN controller puts on a wire is refused here, by name, not forwarded to every node
         top = 0x1FFFFFFF if msg.is_extended_id else 0x7FF
         if not 0 <= msg.arbitration_id <= top:

@@ -138,6 +138,14 @@ def test_python_can_round_trip_through_the_hub(hub: tuple[Path, subprocess.Popen
         assert echo is not None and echo.arbitration_id == 0x201 and not echo.is_rx  # our own frame, not received
     with pytest.raises(can.CanOperationError, match="is shut down"):
         own.send(can.Message(arbitration_id=0x201, data=bytes(8), is_extended_id=False))
+    # a listener that joins as a monitor: batched, its backlog apart from the nodes', and it cannot send
+    with can.Bus(interface="fswemu", channel=str(path), monitor=True) as tap, \
+            can.Bus(interface="fswemu", channel=str(path)) as talker:
+        talker.send(can.Message(arbitration_id=0x202, data=bytes(8), is_extended_id=False))
+        heard = tap.recv(timeout=5)
+        assert heard is not None and heard.arbitration_id == 0x202 and heard.is_rx
+        with pytest.raises(can.CanOperationError, match="opened as a monitor"):
+            tap.send(can.Message(arbitration_id=0x203, data=bytes(8), is_extended_id=False))
 
 
 def test_a_frame_no_can_controller_could_send_is_refused_and_never_stops_the_hub(
