@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -104,8 +105,9 @@ def test_bad_model_files(tmp_path: Path, content: str | None, message: str) -> N
 def test_sampled_loop_table() -> None:
     r = fswemu("design", "lateral", "--rho-g", "0.05", "--sampled", "--json")
     assert r.returncode == 0, r.stderr
-    text = r.stdout
-    rows = json.loads(text[text.index("[", text.index("rms_gain")) :])  # the second JSON document
+    doc = json.loads(r.stdout)  # one JSON document: the design and its sampled loop
+    assert doc["design"]["rho_g"] == 0.05 and doc["sampled"]["rho_g"] == 0.05
+    rows = doc["sampled"]["rows"]
     by_rate = {row["rate_hz"]: row for row in rows}
     # The sampled loop converges to the continuous design as the rate rises, for both handlings.
     for ft in ("delay", "solve"):
@@ -118,3 +120,97 @@ def test_sampled_loop_table() -> None:
 def test_a_weight_that_is_not_a_finite_non_negative_number_is_refused(value: str) -> None:
     r = fswemu("design", "lateral", "--rho-g", value)
     assert r.returncode == 2 and "argument --rho-g" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_sweep_sampled_says_which_design_it_samples() -> None:
+    r = fswemu("design", "lateral", "--sweep", "--sampled")
+    assert r.returncode == 0, r.stderr
+    assert "sampled loop of the rho_g/rho_e = 0 design (rho_e 1, rho_g 0), the sweep's first" in r.stdout
+    doc = json.loads(fswemu("design", "lateral", "--sweep", "--sampled", "--json").stdout)
+    assert len(doc["designs"]) == 10 and (doc["sampled"]["rho_e"], doc["sampled"]["rho_g"]) == (1.0, 0.0)
+
+
+def _refused(r: subprocess.CompletedProcess[str], *words: str) -> None:
+    assert r.returncode == 2, r.stderr
+    lines = [x for x in r.stderr.splitlines() if x.strip() and "compiled modules not used" not in x]
+    assert "Traceback" not in r.stderr and len(lines) == 1, r.stderr
+    assert r.stdout == ""  # refused before anything was designed or printed
+    for w in words:
+        assert w in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["--sweep", "--rho-g", "0.05"], ["--sweep", "--rho-g"]),
+        (["--sweep", "--rho-e", "2", "--rho-r", "5"], ["--rho-e", "--rho-r"]),
+        (["--sweep", "--out", "{tmp}/g.json"], ["--out", "--sweep"]),
+        (["--identify", "{tmp}/run.mcap", "--out", "{tmp}/g.json", "--plot", "{tmp}/f.png"], ["--identify", "--out"]),
+        (["--identify", "{tmp}/run.mcap", "--sweep"], ["--identify", "--sweep"]),
+        (["--out", "{tmp}/afile/g.json"], ["--out", "afile is a file"]),
+        (["--out", "{tmp}"], ["--out", "is a directory"]),
+        (["--plot", "{tmp}/f.txt"], ["--plot", "'.txt'", "png"]),
+        (["--sweep", "--plot", "{tmp}/afile/f.png"], ["--plot", "afile is a file"]),
+        (["--out", "{tmp}/g.json", "--plot", "{tmp}/g.json"], ["same file"]),
+    ],
+)
+def test_flag_combinations_that_cannot_be_honoured_are_refused_first(
+    tmp_path: Path, args: list[str], words: list[str]
+) -> None:
+    (tmp_path / "afile").write_text("")
+    r = fswemu("design", "lateral", *[a.format(tmp=tmp_path) for a in args])
+    _refused(r, *words)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]  # nothing written
+
+
+def test_out_or_plot_onto_the_input_model_is_refused(tmp_path: Path) -> None:
+    model = tmp_path / "m.json"
+    text = (REPO / "sim_plant" / "aircraft" / "lateral_note.json").read_text()
+    model.write_text(text)
+    _refused(fswemu("design", "lateral", str(model), "--out", str(model)), "is the model file")
+    _refused(fswemu("design", "lateral", str(model), "--out", str(tmp_path / "." / "m.json")), "is the model file")
+    # the default model is an input too
+    _refused(fswemu("design", "lateral", "--out", "sim_plant/aircraft/lateral_note.json"), "is the model file")
+    fig = tmp_path / "m.png"
+    fig.write_bytes(b"not a model")
+    (tmp_path / "link.png").symlink_to(fig)
+    _refused(fswemu("design", "lateral", str(fig), "--plot", str(tmp_path / "link.png")), "is the model file")
+    assert model.read_text() == text and fig.read_bytes() == b"not a model"
+
+
+@pytest.mark.parametrize(
+    ("content", "words"),
+    [
+        (b"hello\n", ["not an MCAP file", "not a fswemu run log"]),
+        (b"", ["holds no MCAP records", "not a fswemu run log"]),
+        (None, ["is a directory"]),
+    ],
+)
+def test_identify_of_something_that_is_not_a_run_log(tmp_path: Path, content: bytes | None, words: list[str]) -> None:
+    f = tmp_path / "run.mcap"
+    if content is None:
+        f.mkdir()
+    else:
+        f.write_bytes(content)
+    _refused(fswemu("design", "lateral", "--identify", str(f)), "run.mcap", *words)
+
+
+def test_identify_of_a_run_without_the_aircraft(tmp_path: Path) -> None:
+    from tools.runlog.writer import McapWriter
+
+    f = tmp_path / "run.mcap"
+    with f.open("wb") as stream, McapWriter(stream, profile="x-fswemu") as w:
+        cid = w.add_channel("/plant/robot/truth", "json", 0, {})
+        w.add_message(cid, 0, b"{}")
+    _refused(fswemu("design", "lateral", "--identify", str(f)), "not a lateral run log", "/plant/aircraft/truth")
+
+
+def test_singular_direct_start_is_not_blamed_on_rho_g(tmp_path: Path) -> None:
+    raw = json.loads((REPO / "sim_plant" / "aircraft" / "lateral_note.json").read_text())
+    raw["eigenvalues"][0] = -1e9  # far from the plant's scale: A_D is numerically rank deficient
+    model = tmp_path / "huge.json"
+    model.write_text(json.dumps(raw))
+    r = fswemu("design", "lateral", str(model), "--rho-g", "0.05")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "use rho_g > 0" not in r.stderr and "rho_g = 0.05 does not avoid it" in r.stderr
+    assert "|lambda| = 1e+09" in r.stderr

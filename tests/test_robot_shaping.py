@@ -112,3 +112,41 @@ def test_design_robot_json() -> None:
     for kind in ("zv", "zvd", "ei"):
         s = d["shapers"][kind]
         assert sum(s["amplitudes"]) == pytest.approx(1.0, abs=1e-12) and s["modes_rad_s"] == pytest.approx(pairs)
+    real = [m for m in d["modes"] if not m["oscillatory"]]
+    assert real  # the drives' fast real poles
+    for m in real:  # a real pole's natural frequency is |p|, its damping 1 (stable)
+        assert m["pole"][1] == 0.0 and m["frequency_rad_s"] == pytest.approx(abs(m["pole"][0]), rel=1e-12)
+        assert m["damping"] == 1.0 and m["frequency_hz"] == pytest.approx(m["frequency_rad_s"] / (2 * math.pi))
+
+
+def test_real_poles_have_frequency_abs_p_and_damping_plus_or_minus_one() -> None:
+    from sim_plant.robot.closed_loop import modes
+
+    pair, unstable, stable = modes([complex(-3.0, 0.0), complex(2.0, 0.0), complex(-0.6, 0.8), complex(-0.6, -0.8)])
+    assert (pair.frequency_rad_s, pair.damping, pair.oscillatory) == pytest.approx((1.0, 0.6, True))
+    assert (unstable.frequency_rad_s, unstable.damping, unstable.oscillatory) == (2.0, -1.0, False)
+    assert (stable.frequency_rad_s, stable.damping, stable.oscillatory) == (3.0, 1.0, False)
+
+
+def test_docs_shaper_table_and_the_30_percent_sentence_are_the_codes() -> None:
+    # docs/robot.md's shaper table, and what it says of the <= 30 % at +/-20 % criterion (met by all three
+    # on paper, by ZV only just), against the shapers of the default modes
+    import re
+    from pathlib import Path
+
+    from flight_sw.apps.robot.task import SECTION
+
+    modes = [tuple(m) for m in SECTION["modes"].default]
+    doc = (Path(__file__).resolve().parent.parent / "docs" / "robot.md").read_text()
+    for kind in ("zv", "zvd", "ei"):
+        s = design(kind, modes, 0.05)
+        pair = r"([\d.]+) / ([\d.]+)"
+        row = re.search(rf"^\| {kind.upper()} \| \d+ \| [\d.]+ s \| [^|]+ \| {pair} \| {pair} \|", doc, re.M)
+        assert row, kind
+        low = [residual_vibration(s, 0.8 * w, z) for w, z in modes]
+        high = [residual_vibration(s, 1.2 * w, z) for w, z in modes]
+        assert [float(v) for v in row.groups()] == pytest.approx([*low, *high], abs=6e-4)
+        assert max(low + high) < 0.30
+    zv_ = design("zv", modes, 0.05)
+    assert max(residual_vibration(zv_, 0.75 * w, z) for w, z in modes) > 0.30  # "only just"
+    assert "not by ZV" not in doc and "met on paper by all three" in doc

@@ -282,3 +282,99 @@ def test_a_set_point_that_arrives_a_tick_late_ramps_from_its_own_time() -> None:
     d.receive("ROBOT_QREF", (0.2, 2.1, 8, 1), 15_000_000)
     d.latch(8 * tick, (0.1, 2.0), tick)
     assert d.reference(0.016) == pytest.approx((0.2, 2.1))
+
+
+def test_elbow_minus_one_starts_the_plant_on_the_branch_the_task_commands() -> None:
+    # [robot] elbow is read by both sides: the plant starts in the mirror pose the task's inverse kinematics
+    # commands, instead of elbow-up with the drives then slewing the arm through the singular pose
+    from sim_plant.process import build_model
+
+    sc = load_scenario(ROBOT, ["robot.elbow=-1"])
+    arm = build_model("robot", sc.resolved["robot"], ROBOT.parent, np.random.SeedSequence(1))
+    x0 = arm.initial_state()
+    task = RobotJointTask.from_config(sc.resolved["robot"], ROBOT.parent, 2_000_000)
+    q_c = task.step(_ctx(0, (0.0,) * 4))[0][:2]
+    assert x0[I2] < 0.0 and (x0[I1], x0[I2]) == pytest.approx(q_c, abs=1e-9)
+    r = _run_case(("pd", "none", 0.0, str(ROBOT), ("scenario.duration_s=3.0", "robot.elbow=-1"), 1.8))
+    assert r["tracking_max_m"] < 0.05  # the mirror pose flies the path as the elbow-up one does (was 2.96 m)
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["--settle", "nan"], ["--settle nan", "dwell_s (3 s)"]),
+        (["--settle", "-0.5"], ["--settle -0.5", "0 <= S"]),
+        (["--settle", "3.0"], ["--settle 3", "< dwell_s"]),
+        (["--set", "robot.law='fblin'", "--set", "robot.mode_error=0.1"], ["robot.law", "robot.mode_error"]),
+        (["--set", "robot.shaper='zv'"], ["--set robot.shaper"]),
+        (["--set", "robot.step_ms=7.0"], ["step_ms = 7", "2 ms tick"]),
+    ],
+)
+def test_robot_table_refuses_what_it_could_not_honour_before_any_run(
+    tmp_path: Path, args: list[str], words: list[str]
+) -> None:
+    out = tmp_path / "table"
+    r = fswemu("robot-table", str(ROBOT), "--out", str(out), *args)
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "runs of" not in r.stderr, r.stderr
+    for w in words:
+        assert w in r.stderr, r.stderr
+    assert not out.exists()
+
+
+def test_robot_table_refuses_to_write_over_a_run(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "run.mcap").write_bytes(b"")
+    (run / "summary.json").write_text('{"status": "ok"}')
+    r = fswemu("robot-table", str(ROBOT), "--out", str(run))
+    assert r.returncode == 2 and "run.mcap" in r.stderr and "Traceback" not in r.stderr
+    assert (run / "summary.json").read_text() == '{"status": "ok"}'
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    r = fswemu("robot-table", str(ROBOT), "--out", str(afile))
+    assert r.returncode == 2 and "is a file" in r.stderr
+
+
+@pytest.mark.parametrize(("step", "ok"), [("7.0", False), ("3.0", False), ("0.3", False), ("0.5", True), ("2", True)])
+def test_plant_step_must_divide_the_tick(step: str, ok: bool) -> None:
+    from flight_sw.config import build_flight_software
+    from tools.scenario import scenario_catalogue
+
+    sc = load_scenario(ROBOT, [f"robot.step_ms={step}"])
+    if ok:
+        build_flight_software(sc.resolved, scenario_catalogue(sc.resolved))
+    else:
+        with pytest.raises(ConfigError, match=r"\[robot\] step_ms = .* must divide the 2 ms tick"):
+            build_flight_software(sc.resolved, scenario_catalogue(sc.resolved))
+
+
+def test_the_tasks_copy_of_the_plant_step_default_is_the_plants() -> None:
+    from flight_sw.apps.robot.task import PLANT_STEP_MS_DEFAULT
+    from sim_plant.robot.model import SECTION as PLANT_SECTION
+
+    assert PLANT_SECTION["step_ms"].default == PLANT_STEP_MS_DEFAULT
+
+
+def test_plant_reports_the_step_it_took() -> None:
+    from sim_plant.process import build_model
+
+    sc = load_scenario(ROBOT, ["robot.step_ms=7.0"])  # refused by robot_joint at load; the plant alone cuts it
+    arm = build_model("robot", sc.resolved["robot"], ROBOT.parent, np.random.SeedSequence(1))
+    arm.advance(0, 2_000_000, arm.initial_state())
+    assert arm.results(2_000_000, arm.initial_state())["plant"]["plant_step_ms"] == 2.0
+
+
+def test_watchdog_zero_holds_at_the_first_sync_without_a_set_point() -> None:
+    # 0 is not "off": no late set point is tolerated
+    d = Drive((3.0, 1.0), watchdog_ns=0)
+    for msg, vals in (("ROBOT_QREF", (0.1, 2.0, 0)), ("ROBOT_GAINS", (1.0, 0.0, 1.0, 1, 0, 0))):
+        d.receive(msg, vals, 0)
+    d.latch(2_000_000, (0.1, 2.0))
+    d.receive("ROBOT_QREF", (0.1, 2.0, 1), 2_500_000)
+    d.latch(4_000_000, (0.1, 2.0))
+    assert not d.holding  # a set at every SYNC: never trips
+    d.latch(6_000_000, (0.1, 2.0))
+    assert d.holding and d.watchdog_trips == 1
+    sc = load_scenario(ROBOT, ["scenario.duration_s=1.0", "robot.watchdog_ms=0"])
+    res = run_inprocess(sc.resolved, load_catalogue(sc.resolved["bus"]["dbc"]))
+    assert res.results["robot"]["plant"]["drive_watchdog_trips"] == 0  # lockstep, the task at the tick rate

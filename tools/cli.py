@@ -367,19 +367,28 @@ def build_parser() -> argparse.ArgumentParser:
         type=_weight,
         help="weight of the eigenvector reference constraint (default 100 * max(rho_e, rho_g), as in the note)",
     )
-    dl.add_argument("--sweep", action="store_true", help="the note's ten weightings (Table 1)")
+    dl.add_argument(
+        "--sweep", action="store_true", help="the note's ten weightings (Table 1); not with --rho-e/-g/-r or --out"
+    )
     dl.add_argument("--json", action="store_true", help="machine-readable output")
-    dl.add_argument("--plot", metavar="PNG", help="draw Fig. 1 (J_g against J_e over the sweep)")
-    dl.add_argument("--out", metavar="GAINS", help="write the gains file the lateral_law task reads")
+    dl.add_argument(
+        "--plot",
+        metavar="FIG",
+        help="draw Fig. 1 (J_g against J_e over the sweep); the extension is the format (.png, .pdf, .svg, ...)",
+    )
+    dl.add_argument(
+        "--out", metavar="GAINS", help="write the gains file the lateral_law task reads (never over an input file)"
+    )
     dl.add_argument(
         "--sampled",
         action="store_true",
-        help="also the sampled loop's eigenvalues at 25..500 Hz for both feed-through handlings",
+        help="also the sampled loop's eigenvalues at 25..500 Hz for both feed-through handlings, of the design "
+        "(with --sweep: its first); with --json one document {\"design\" or \"designs\", \"sampled\"}",
     )
     dl.add_argument(
         "--identify",
         metavar="RUN.mcap",
-        help="identify dutch roll, roll and spiral modes from a run's /plant/aircraft/truth",
+        help="identify dutch roll, roll and spiral modes from a run's /plant/aircraft/truth (alone, or with --json)",
     )
     dl.set_defaults(fn=_cmd_design_lateral)
     dn = dsub.add_parser(
@@ -453,11 +462,20 @@ def build_parser() -> argparse.ArgumentParser:
         "  fswemu info runs/robot_table/summary.json",
     )
     rt.add_argument("scenario", help="robot scenario (e.g. scenarios/robot.toml)")
-    rt.add_argument("--out", required=True, metavar="DIR", help="output directory")
-    rt.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario value (repeatable)")
+    rt.add_argument("--out", required=True, metavar="DIR", help="output directory (not a fswemu run's)")
+    rt.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a scenario value (repeatable; not robot.law, robot.shaper, robot.mode_error: the rows set them)",
+    )
     rt.add_argument("--workers", type=_workers, help="worker processes (default: the CPUs available)")
     rt.add_argument(
-        "--settle", type=float, default=1.8, metavar="S", help="residual window starts S after each motion ends"
+        "--settle",
+        type=float,
+        default=1.8,
+        metavar="S",
+        help="residual window starts S after each motion ends (0 <= S < the scenario's dwell_s)",
     )
     rt.add_argument("--json", action="store_true", help="print summary.json instead of the table")
     rt.set_defaults(fn=_cmd_robot_table)

@@ -12,7 +12,9 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +31,7 @@ from flight_sw.apps.lateral.eigenspace import (
     sweep,
 )
 
+TRUTH_TOPIC = "/plant/aircraft/truth"
 NOTE_MODEL = Path(__file__).resolve().parent.parent / "sim_plant" / "aircraft" / "lateral_note.json"
 
 # The note's Table 1 (rho_e, rho_g, J_e, J_g) and its three printed gain matrices.
@@ -49,6 +52,8 @@ PAPER_GAINS = {
     0.05: [[-0.3976, -0.1249, -4.489, -0.2706], [0.0830, -1.028, -0.6051, 0.9296]],
     1e5: [[-1.0238, 0.3554, -0.2791, 0.1474], [0.1539, -0.3809, -0.9694, 1.4704]],
 }
+SAMPLED_RATES = (25.0, 50.0, 100.0, 200.0, 500.0)
+SAMPLED_DELAY_S = 675e-6  # the command's delivery after the sample, as on the bus
 DESIGN_VALUES = {"dutch_roll_zeta": 0.707, "dutch_roll_wn": 2.12, "roll_eigenvalue": -2.5, "spiral_eigenvalue": -0.005}
 
 
@@ -219,18 +224,42 @@ def sampled_table(prob: EigenProblem, d: Design, rates: tuple[float, ...], delay
 
 def identify_run(mcap: Path) -> dict[str, Any]:
     """The closed loop's modes from a run's /plant/aircraft/truth, after the last pilot input."""
-    from tools.runlog.reader import iter_messages
+    from tools.runlog.reader import NotMcapError, iter_messages, log_error_text, read_run_summary
 
-    recs = [json.loads(d) for _t, _l, d in iter_messages(mcap, ["/plant/aircraft/truth"])]
+    try:
+        summ = read_run_summary(mcap)
+        if not summ.topics.get(TRUTH_TOPIC):
+            raise DesignError(
+                f"{mcap}: not a lateral run log: no {TRUTH_TOPIC} messages (the aircraft's truth, which --identify "
+                "fits)"
+            )
+        recs = [json.loads(d) for _t, _l, d in iter_messages(mcap, [TRUTH_TOPIC])]
+    except DesignError:
+        raise
+    except NotMcapError as exc:  # not MCAP at all, or a file with no record in it
+        raise DesignError(f"{log_error_text(mcap, exc)}: not a fswemu run log") from None
+    except IsADirectoryError:
+        raise DesignError(f"{mcap}: is a directory, not a run log (give DIR/run.mcap)") from None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise DesignError(log_error_text(mcap, exc)) from None
     if len(recs) < 50:
-        raise DesignError(f"{mcap}: /plant/aircraft/truth has {len(recs)} samples; a lateral run is needed")
-    last_input = max((r["t_ns"] for r in recs if any(abs(v) > 0 for v in r["u_pilot"])), default=0)
-    free = [r for r in recs if r["t_ns"] > last_input]
-    if len(free) < 100:
-        raise DesignError(f"{mcap}: only {len(free)} samples after the last pilot input: fly longer after the doublet")
-    t = np.array([r["t_ns"] for r in free]) * 1e-9
-    x = np.array([[r["beta"], r["p"], r["r"], r["phi"]] for r in free])
-    u = np.array([r["u"] for r in free])
+        raise DesignError(f"{mcap}: {TRUTH_TOPIC} has {len(recs)} samples; a lateral run is needed")
+    try:
+        last_input = max((r["t_ns"] for r in recs if any(abs(v) > 0 for v in r["u_pilot"])), default=0)
+        free = [r for r in recs if r["t_ns"] > last_input]
+        if len(free) < 100:
+            raise DesignError(
+                f"{mcap}: only {len(free)} samples after the last pilot input: fly longer after the doublet"
+            )
+        t = np.array([r["t_ns"] for r in free], dtype=float) * 1e-9
+        x = np.array([[r["beta"], r["p"], r["r"], r["phi"]] for r in free], dtype=float)
+        u = np.array([r["u"] for r in free], dtype=float)
+    except DesignError:
+        raise
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DesignError(
+            f"{mcap}: {TRUTH_TOPIC} is not the aircraft's truth record ({type(exc).__name__}: {exc})"
+        ) from None
     modes = identify_modes(t, x, u)
     roll = -1.0 / modes.roll_time_constant_s
     spiral = -1.0 / modes.spiral_time_constant_s
@@ -256,6 +285,111 @@ def identify_run(mcap: Path) -> dict[str, Any]:
     }
 
 
+# What ``direct`` says when the weighted elements do not fix W; its advice (rho_g > 0) cannot help, since the
+# gain-weighted search starts from that same direct solution (flight_sw/apps/lateral/eigenspace.py).
+_DIRECT_SINGULAR = "A_D^T Q_d A_D is singular"
+
+
+def _design_error_text(exc: DesignError, prob: EigenProblem, rho_g: float | None, do_sweep: bool) -> str:
+    text = str(exc)
+    if not text.startswith(_DIRECT_SINGULAR):
+        return text
+    big = max(abs(complex(e)) for e in prob.eigenvalues)
+    scale = float(np.max(np.abs(np.linalg.eigvals(prob.A)))) or 1.0
+    if big > 1e4 * scale:
+        why = (
+            f"the desired eigenvalues reach |lambda| = {big:.3g} against {scale:.3g} for A's, which leaves A_D "
+            "numerically rank deficient (bring them nearer the plant's scale)"
+        )
+    else:
+        why = "the weighted eigenvector elements do not fix W (weight more elements)"
+    if do_sweep:
+        start = "; the sweep starts from this direct solution, so it cannot run either"
+    elif rho_g:
+        start = f"; rho_g = {rho_g:g} does not avoid it: the gain-weighted search starts from this direct solution"
+    else:
+        start = "; rho_g > 0 would not avoid it: the gain-weighted search starts from this same solution"
+    return f"{_DIRECT_SINGULAR}: {why}{start}"
+
+
+def plot_formats() -> dict[str, str]:
+    """The file types --plot can write (matplotlib's Agg canvas), by extension."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    return dict(FigureCanvasAgg.get_supported_filetypes())
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        if a.exists() and b.exists():
+            return os.path.samefile(a, b)
+        return a.resolve() == b.resolve()
+    except OSError:
+        return False
+
+
+def check_output(flag: str, value: str, inputs: Sequence[tuple[str, Path]]) -> Path:
+    """An output path that can be written, and is none of the inputs: checked before any design is computed."""
+    p = Path(value)
+    if p.is_dir():
+        raise DesignError(f"{flag} {value}: is a directory (give a file name)")
+    for what, src in inputs:
+        if _same_file(p, src):
+            raise DesignError(f"{flag} {value}: is the {what} {src}: it would be overwritten; choose another file")
+    anc = p.absolute().parent
+    while not anc.exists() and anc != anc.parent:
+        anc = anc.parent
+    if not anc.is_dir():
+        raise DesignError(f"{flag} {value}: {anc} is a file, not a directory: cannot create the folder")
+    if not os.access(anc, os.W_OK | os.X_OK):
+        raise DesignError(f"{flag} {value}: cannot write under {anc} (permission denied)")
+    return p
+
+
+def _check_plot(value: str, inputs: Sequence[tuple[str, Path]]) -> Path:
+    ext = Path(value).suffix.lower().lstrip(".")
+    fmts = plot_formats()
+    if ext not in fmts:
+        got = f"'.{ext}'" if ext else "no extension"
+        raise DesignError(
+            f"--plot {value}: {got}; the figure's format is its extension, one of {', '.join(sorted(fmts))}"
+        )
+    return check_output("--plot", value, inputs)
+
+
+def _check_flags(
+    model: str | None,
+    rho_e: float | None,
+    rho_g: float | None,
+    rho_r: float | None,
+    do_sweep: bool,
+    plot: str | None,
+    out: str | None,
+    identify: str | None,
+    sampled: bool,
+) -> None:
+    """Combinations that could not all be honoured are refused, in one line, before anything is computed."""
+    weights = [f for f, v in (("--rho-e", rho_e), ("--rho-g", rho_g), ("--rho-r", rho_r)) if v is not None]
+    if identify:
+        other = [*(["MODEL"] if model else []), *weights, *(["--sweep"] if do_sweep else [])]
+        other += [f for f, v in (("--plot", plot), ("--out", out), ("--sampled", sampled)) if v]
+        if other:
+            raise DesignError(
+                f"--identify reads the modes of a run and designs nothing: {', '.join(other)} cannot go with it "
+                "(run the design separately)"
+            )
+        return
+    if do_sweep and weights:
+        raise DesignError(
+            f"--sweep flies the note's ten weightings: {', '.join(weights)} would be ignored "
+            "(give the weights without --sweep for one design)"
+        )
+    if do_sweep and out:
+        raise DesignError("--out writes one gains file: give --rho-e/--rho-g instead of --sweep")
+    if out and plot and _same_file(Path(out), Path(plot)):
+        raise DesignError(f"--out {out} and --plot {plot} are the same file")
+
+
 def main_design_lateral(
     model: str | None,
     rho_e: float | None,
@@ -269,38 +403,18 @@ def main_design_lateral(
     sampled: bool,
 ) -> int:
     try:
+        _check_flags(model, rho_e, rho_g, rho_r, do_sweep, plot, out, identify, sampled)
         if identify:
             res = identify_run(Path(identify))
             if as_json:
                 print(json.dumps(res, indent=2))
             else:
-                i, e = res["identified"], res["relative_error"]
-                print(
-                    f"{identify}: closed-loop modes identified from {res['samples']} truth samples "
-                    f"after t = {res['from_t_s']:.2f} s"
-                )
-                print(
-                    f"  dutch roll: zeta {i['dutch_roll_zeta']:.4f} "
-                    f"(design 0.707, {100 * e['dutch_roll_zeta']:+.2f} %), "
-                    f"omega_n {i['dutch_roll_wn']:.4f} rad/s (design 2.12, {100 * e['dutch_roll_wn']:+.2f} %)"
-                )
-                print(
-                    f"  roll: {i['roll_eigenvalue']:.4f} 1/s, time constant {i['roll_time_constant_s']:.3f} s "
-                    f"(design -2.5, {100 * e['roll_eigenvalue']:+.2f} %)"
-                )
-                print(
-                    f"  spiral: {i['spiral_eigenvalue']:.5f} 1/s, time constant {i['spiral_time_constant_s']:.1f} s "
-                    f"(design -0.005, {100 * e['spiral_eigenvalue']:+.2f} %)"
-                )
-                part = res["participation_pct"] or {}
-                print("  share of the free response: " + ", ".join(f"{k} {v:.1f} %" for k, v in part.items()))
-                weak = [k for k, v in part.items() if v < 1.0]
-                if weak:
-                    print(
-                        f"  warning: {', '.join(weak)} hardly excited in this window: that estimate is not reliable "
-                        "(excite it: e.g. a roll pulse for the spiral, then a long free flight)"
-                    )
+                _print_identified(identify, res)
             return 0
+        model_file = Path(model) if model else NOTE_MODEL
+        inputs = [("model file", model_file)]
+        out_path = check_output("--out", out, inputs) if out else None
+        plot_path = _check_plot(plot, inputs) if plot else None
         prob, _raw, model_path = load_model(Path(model) if model else None)
         note = model_path.resolve() == NOTE_MODEL
         if prob.l < prob.n and not as_json:
@@ -308,51 +422,100 @@ def main_design_lateral(
                 f"note: {prob.l} measurements for {prob.n} states: only {prob.l} eigenvalues are assigned; "
                 f"the other {prob.n - prob.l} are where the gains put them (check their stability)"
             )
-        if do_sweep:
-            sw = sweep(prob)
-            if as_json:
-                print(json.dumps([design_json(d) for d in sw.designs], indent=2))
+        doc: dict[str, Any] = {}
+        try:
+            if do_sweep:
+                sw = sweep(prob)
+                designs = sw.designs
+                chosen = sw.designs[0]
+                if as_json:
+                    doc["designs"] = [design_json(d) for d in sw.designs]
+                else:
+                    print(table1_text(sw.designs, note=note))
+                    for line in sw.report:
+                        print(f"search: {line}")
+                    if note:
+                        _gain_comparison(sw.designs)
             else:
-                print(table1_text(sw.designs, note=note))
-                for line in sw.report:
-                    print(f"search: {line}")
-                if note:
-                    _gain_comparison(sw.designs)
-            if plot:
-                plot_fig1(sw.designs, Path(plot), note=note)
-            chosen = sw.designs
-        else:
-            re_ = 1.0 if rho_e is None else rho_e
-            rg = 0.0 if rho_g is None else rho_g
-            d = design_point(prob, re_, rg, rho_r)
-            chosen = (d,)
-            if as_json:
-                print(json.dumps(design_json(d), indent=2))
-            else:
-                _print_design(d)
-            if plot:
-                plot_fig1(sweep(prob).designs, Path(plot), note=note)
+                re_ = 1.0 if rho_e is None else rho_e
+                rg = 0.0 if rho_g is None else rho_g
+                chosen = design_point(prob, re_, rg, rho_r)
+                if as_json:
+                    doc["design"] = design_json(chosen)
+                else:
+                    _print_design(chosen)
+                designs = sweep(prob).designs if plot_path else (chosen,)
+        except DesignError as exc:
+            raise DesignError(_design_error_text(exc, prob, rho_g, do_sweep)) from None
+        if plot_path:
+            plot_fig1(designs, plot_path, note=note)
         if sampled:
-            rows = sampled_table(prob, chosen[0], (25.0, 50.0, 100.0, 200.0, 500.0), 675e-6)
+            rows = sampled_table(prob, chosen, SAMPLED_RATES, SAMPLED_DELAY_S)
+            ratio = chosen.rho_g / chosen.rho_e if chosen.rho_e else math.inf
+            which = f"the rho_g/rho_e = {ratio:g} design (rho_e {chosen.rho_e:g}, rho_g {chosen.rho_g:g})"
             if as_json:
-                print(json.dumps(rows, indent=2))
+                doc["sampled"] = {
+                    "rho_e": chosen.rho_e,
+                    "rho_g": chosen.rho_g,
+                    "rho_r": chosen.rho_r,
+                    "delay_s": SAMPLED_DELAY_S,
+                    "rows": rows,
+                }
             else:
-                print("sampled loop (command delivered 675 µs after the sample, held): dominant eigenvalues")
+                if do_sweep:
+                    which += ", the sweep's first"
+                print(
+                    f"sampled loop of {which} (command delivered {SAMPLED_DELAY_S * 1e6:.0f} µs after the sample, "
+                    "held): dominant eigenvalues"
+                )
                 for r in rows:
                     for ft in ("delay", "solve"):
                         ev = ", ".join(f"{a:+.4f}{b:+.4f}j" for a, b in r[ft]["eigenvalues"])
                         print(f"  {r['rate_hz']:6g} Hz {ft:5s}: {ev}")
-        if out:
-            if len(chosen) != 1:
-                raise DesignError("--out writes one gains file: give --rho-e/--rho-g instead of --sweep")
-            Path(out).parent.mkdir(parents=True, exist_ok=True)
-            Path(out).write_text(json.dumps(gains_file(chosen[0], model_path, prob), indent=2) + "\n")
+        if as_json:
+            # one JSON document; without --sampled it is what it always was (the list, or the one design)
+            if not sampled:
+                print(json.dumps(doc["designs"] if do_sweep else doc["design"], indent=2))
+            else:
+                print(json.dumps(doc, indent=2))
+        if out_path:
+            out_path.parent.mkdir(parents=True, exist_ok=True)
+            out_path.write_text(json.dumps(gains_file(chosen, model_path, prob), indent=2) + "\n")
             if not as_json:
-                print(f"wrote {out}")
+                print(f"wrote {out_path}")
         return 0
     except DesignError as exc:
         print(f"fswemu design lateral: {exc}", file=sys.stderr)
         return 2
+
+
+def _print_identified(identify: str, res: dict[str, Any]) -> None:
+    i, e = res["identified"], res["relative_error"]
+    print(
+        f"{identify}: closed-loop modes identified from {res['samples']} truth samples "
+        f"after t = {res['from_t_s']:.2f} s"
+    )
+    print(
+        f"  dutch roll: zeta {i['dutch_roll_zeta']:.4f} "
+        f"(design 0.707, {100 * e['dutch_roll_zeta']:+.2f} %), "
+        f"omega_n {i['dutch_roll_wn']:.4f} rad/s (design 2.12, {100 * e['dutch_roll_wn']:+.2f} %)"
+    )
+    print(
+        f"  roll: {i['roll_eigenvalue']:.4f} 1/s, time constant {i['roll_time_constant_s']:.3f} s "
+        f"(design -2.5, {100 * e['roll_eigenvalue']:+.2f} %)"
+    )
+    print(
+        f"  spiral: {i['spiral_eigenvalue']:.5f} 1/s, time constant {i['spiral_time_constant_s']:.1f} s "
+        f"(design -0.005, {100 * e['spiral_eigenvalue']:+.2f} %)"
+    )
+    part = res["participation_pct"] or {}
+    print("  share of the free response: " + ", ".join(f"{k} {v:.1f} %" for k, v in part.items()))
+    weak = [k for k, v in part.items() if v < 1.0]
+    if weak:
+        print(
+            f"  warning: {', '.join(weak)} hardly excited in this window: that estimate is not reliable "
+            "(excite it: e.g. a roll pulse for the spiral, then a long free flight)"
+        )
 
 
 def _print_design(d: Design) -> None:

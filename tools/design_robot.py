@@ -22,7 +22,7 @@ def _mode(m: Mode) -> dict[str, Any]:
         "frequency_rad_s": m.frequency_rad_s,
         "frequency_hz": m.frequency_hz,
         "damping": m.damping,
-        "oscillatory": m.frequency_rad_s > 0,
+        "oscillatory": m.oscillatory,  # a real pole: frequency |p|, damping 1 (stable) or -1
     }
 
 
@@ -31,7 +31,7 @@ def robot_design(v_tol: float = 0.05) -> dict[str, Any]:
     robot = build_robot(params)
     cmp = compare_poles(robot, params.elbow_rad)
     ours = modes(cmp.ours)
-    shaped = [(m.frequency_rad_s, m.damping) for m in ours if m.frequency_rad_s > 0][:2]
+    shaped = [(m.frequency_rad_s, m.damping) for m in ours if m.oscillatory][:2]
     shapers: dict[str, Any] = {}
     for kind in ("zv", "zvd", "ei"):
         s = design(kind, shaped, v_tol)

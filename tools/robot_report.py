@@ -212,17 +212,54 @@ def _plot(path: PeriodicPath, rows: Sequence[dict[str, Any]], out: Path) -> None
     plt.close(fig)
 
 
+# The keys each row of the table sets itself (_run_case): a --set of one would be overridden, not applied.
+TABLE_KEYS = ("robot.law", "robot.shaper", "robot.mode_error")
+
+
+def _preflight(resolved: dict[str, Any]) -> None:
+    from flight_sw.config import build_flight_software
+    from sim_plant.process import Plant
+    from tools.scenario import scenario_catalogue
+
+    cat = scenario_catalogue(resolved)
+    build_flight_software(resolved, cat)
+    Plant(resolved, cat)
+
+
 def main_robot_table(
     scenario: str, out_dir: str, sets: Sequence[str], workers: int, settle_s: float, as_json: bool
 ) -> int:
     from tools.scenario import load_scenario
 
+    def refuse(text: str) -> int:
+        print(f"fswemu robot-table: {text}", file=sys.stderr)
+        return 2
+
+    fixed = sorted({k for k in (a.partition("=")[0].strip() for a in sets) if k in TABLE_KEYS})
+    if fixed:
+        return refuse(
+            f"--set {', '.join(fixed)}: the table flies every law, shaper and mode error itself, row by row "
+            "(drop the --set; fswemu run flies one combination)"
+        )
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        return refuse(f"--out {out_dir}: is a file, not a directory")
+    if (out / "run.mcap").exists():
+        return refuse(
+            f"--out {out_dir}: holds a fswemu run (run.mcap): its summary.json would be overwritten; "
+            "choose another directory"
+        )
     sc = load_scenario(scenario, list(sets))  # fail early, naming the file, on a bad scenario
     if "robot" not in sc.resolved.get("plant", {}).get("models", []):
-        print(f"fswemu robot-table: {scenario}: the scenario has no robot plant model", file=sys.stderr)
-        return 2
+        return refuse(f"{scenario}: the scenario has no robot plant model")
+    dwell = robot_config(sc.resolved)["dwell_s"]
+    if not math.isfinite(settle_s) or not 0.0 <= settle_s < dwell:
+        return refuse(
+            f"--settle {settle_s:g}: the residual window starts S after each motion and ends with the dwell: "
+            f"0 <= S < dwell_s ({dwell:g} s)"
+        )
     path = robot_path(sc.resolved)
-    out = Path(out_dir)
+    _preflight(sc.resolved)  # the flight software and the plant as each row builds them: errors now, not per row
     out.mkdir(parents=True, exist_ok=True)
     jobs = [(law, shaper, err, scenario, tuple(sets), settle_s) for law, shaper, err in CASES]
     t0 = time.perf_counter()

@@ -170,11 +170,13 @@ def sampled_radius(robot: FlexibleRobot, q1: float, q2: float, period_s: float, 
 
 @dataclass(frozen=True)
 class Mode:
-    """A complex pair (frequency > 0) or a real pole (frequency 0, damping 1 for a stable one)."""
+    """A complex pair or a real pole: natural frequency |pole| and damping -Re/|pole| for both (a real pole's
+    damping is 1 when stable, -1 when unstable)."""
 
     pole: complex  # the upper one of a pair
-    frequency_rad_s: float  # undamped natural frequency |pole|, 0 for a real pole
+    frequency_rad_s: float  # undamped natural frequency |pole|
     damping: float  # -Re / |pole|
+    oscillatory: bool = True  # a complex pair (False: a real pole)
 
     @property
     def frequency_hz(self) -> float:
@@ -192,7 +194,7 @@ def modes(poles: Sequence[complex]) -> list[Mode]:
         if p.imag < -1e-9 * max(1.0, abs(p)):
             continue  # the lower of a pair
         if abs(p.imag) <= 1e-9 * max(1.0, abs(p)):
-            out.append(Mode(complex(p.real, 0.0), 0.0, 1.0 if p.real < 0 else -1.0))
+            out.append(Mode(complex(p.real, 0.0), abs(p.real), 1.0 if p.real < 0 else -1.0, oscillatory=False))
         else:
             out.append(Mode(p, abs(p), -p.real / abs(p)))
     return out
@@ -202,8 +204,8 @@ def match_modes(ours: Sequence[Mode], note: Sequence[Mode]) -> list[tuple[Mode, 
     """Pairs (note, ours): complex pairs with complex pairs and real poles with real poles, by rank of |pole|."""
     out = []
     for oscillatory in (True, False):
-        a = [m for m in note if (m.frequency_rad_s > 0) == oscillatory]
-        b = [m for m in ours if (m.frequency_rad_s > 0) == oscillatory]
+        a = [m for m in note if m.oscillatory == oscillatory]
+        b = [m for m in ours if m.oscillatory == oscillatory]
         out += list(zip(a, b, strict=False))
     return sorted(out, key=lambda pair: abs(pair[0].pole))
 
@@ -234,7 +236,7 @@ def _fmt(p: complex) -> str:
 
 
 def _fz(m: Mode) -> str:
-    return f"{m.frequency_hz:.3f} / {m.damping:.4f}" if m.frequency_rad_s > 0 else f"τ = {-1.0 / m.pole.real:.3g} s"
+    return f"{m.frequency_hz:.3f} / {m.damping:.4f}" if m.oscillatory else f"τ = {-1.0 / m.pole.real:.3g} s"
 
 
 def compare_poles(robot: FlexibleRobot | None = None, q2: float | None = None) -> PoleComparison:
@@ -257,7 +259,7 @@ def first_free_mode(robot: FlexibleRobot, q2: float) -> float:
 
 def lowest_pairs(robot: FlexibleRobot, q2: float, count: int = 2) -> list[Mode]:
     """The ``count`` lowest lightly damped closed-loop pairs under the note's law."""
-    return [m for m in modes(closed_loop_poles(robot, 0.0, q2)) if m.frequency_rad_s > 0][:count]
+    return [m for m in modes(closed_loop_poles(robot, 0.0, q2)) if m.oscillatory][:count]
 
 
 def fit_stiffness_and_elbow(

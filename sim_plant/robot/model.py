@@ -43,8 +43,11 @@ ELASTIC = tuple(i for i in range(N_JOINTS) if i not in ACTUATED)
 # these are the plant's keys, tools.scenario checks the union.
 SECTION = {
     "data": Field("str", "", doc="robot data file, relative to the scenario (default: sim_plant/robot/robot.toml)"),
-    "start_xy": Field("list", [], doc="initial endpoint [x, y] (m), elbow positive, at rest (default: corners[0])"),
+    "start_xy": Field("list", [], doc="initial endpoint [x, y] (m) at rest on the elbow branch (default: corners[0])"),
     "corners": Field("list", [], doc="the commanded path's corners (robot_joint); the plant starts at the first"),
+    # Shared with robot_joint (the branch its inverse kinematics commands): the plant starts on the same one, so
+    # elbow = -1 flies the mirror pose from rest instead of slewing the arm through the singular pose at once.
+    "elbow": Field("int", 1, choices=(1, -1), doc="inverse-kinematics branch: +1 elbow positive (plant's start)"),
     "step_ms": Field("float", 2.0, doc="Gauss-Legendre plant step (a divisor of the tick)", minimum=0.01),
     "noise": Field("bool", True, doc="sensor noise on (quantisation is always on)"),
     "encoder_counts_per_rev": Field("int", 1 << 20, doc="joint encoder resolution (20-bit absolute)", minimum=16),
@@ -55,7 +58,13 @@ SECTION = {
     "drive_torque_limit_nm": Field(
         "list", [3.0, 1.0], doc="joint drives' peak torque (current limit), N m: ~3x the motors' continuous rating"
     ),
-    "watchdog_ms": Field("float", 20.0, doc="drive holds position without a new set point for this long", minimum=0),
+    "watchdog_ms": Field(
+        "float",
+        20.0,
+        doc="drive holds position when a SYNC finds no new set point for longer than this; 0: at the first SYNC "
+        "without one (no late set point tolerated; not 'off')",
+        minimum=0,
+    ),
 }
 
 
@@ -74,12 +83,12 @@ def _pair(v: Any, where: str) -> tuple[float, float]:
     return float(v[0]), float(v[1])
 
 
-def elbow_up_ik(x: float, y: float, length: float) -> tuple[float, float]:
-    """Joint angles (elbow positive) of the rigid arm with its tip at (x, y)."""
+def elbow_up_ik(x: float, y: float, length: float, elbow: int = 1) -> tuple[float, float]:
+    """Joint angles of the rigid arm with its tip at (x, y): elbow = +1 gives q2 in (0, pi), -1 the mirror pose."""
     c2 = (x * x + y * y - 2.0 * length * length) / (2.0 * length * length)
     if not -1.0 < c2 < 1.0:
         raise ConfigError(f"[robot] start ({x:g}, {y:g}) m is out of reach of two {length:g} m links (or singular)")
-    q2 = math.acos(c2)
+    q2 = math.acos(c2) if elbow >= 0 else -math.acos(c2)
     return math.atan2(y, x) - math.atan2(math.sin(q2), 1.0 + c2), q2
 
 
@@ -187,10 +196,11 @@ class RobotArm(PlantModel):
         if start is None:
             raise ConfigError("[robot] needs start_xy or corners (the plant starts at rest at that endpoint)")
         x0, y0 = _pair(start, "[robot] start_xy" if cfg["start_xy"] else "[robot] corners[0]")
-        q1, q2 = elbow_up_ik(x0, y0, self.params.length_m)
+        q1, q2 = elbow_up_ik(x0, y0, self.params.length_m, cfg["elbow"])
         self.x0 = [0.0] * (2 * N_JOINTS)
         self.x0[ACTUATED[0]], self.x0[ACTUATED[1]] = q1, q2
         self.step_ns = max(1, round(cfg["step_ms"] * 1e6))
+        self.step_taken_ns = 0  # the longest step advance() took (a tick shorter than step_ms cuts it)
         limits = _pair(cfg["drive_torque_limit_nm"], "[robot] drive_torque_limit_nm")
         if min(limits) <= 0.0:
             raise ConfigError(f"[robot] drive_torque_limit_nm = {list(limits)} must be positive")
@@ -221,6 +231,8 @@ class RobotArm(PlantModel):
             h = min(self.step_ns, t1_ns - t)
             x = self.gauss.step(t * 1e-9, x, h * 1e-9)
             t += h
+            if h > self.step_taken_ns:
+                self.step_taken_ns = h  # what the summary reports: the step flown, not only the one asked for
         self.drive.latch(t1_ns, (x[ACTUATED[0]], x[ACTUATED[1]]), t1_ns - t0_ns)
         return x
 
@@ -262,7 +274,7 @@ class RobotArm(PlantModel):
         return {
             "plant": {
                 "data": str(self.data_path),
-                "plant_step_ms": self.step_ns / 1e6,
+                "plant_step_ms": (self.step_taken_ns or self.step_ns) / 1e6,
                 "gauss_steps": st.steps,
                 "newton_iterations_mean": round(st.iterations / st.steps, 3) if st.steps else 0.0,
                 "newton_iterations_max": st.max_iterations,

@@ -28,7 +28,9 @@ SECTION = {
     ),
     "gains_dir": Field("str", "../gains", doc="where the design's gains files are (relative to the scenario file)"),
     "gains": Field("str", "", doc="an explicit gains file instead of a design (relative to the scenario file)"),
-    "limits": Field("list", [3.0, 3.0], doc="|a_roll|, |a_yaw| limits, rad/s^2"),
+    "limits": Field(
+        "list", [3.0, 3.0], doc="|a_roll|, |a_yaw| limits, rad/s^2: finite, > 0 and <= 3.2767 (ACCEL_CMD's range)"
+    ),
     "max_age_ms": Field("float", 25.0, doc="freshness limit of measurements and pilot input", minimum=0.0),
     "feedthrough": Field(
         "str",
@@ -94,8 +96,15 @@ class LateralLawTask(Task):
     def from_config(cls, section: dict[str, Any], base: Path) -> LateralLawTask:
         cfg = validate_section(section, SECTION, "[lateral_law]")
         lim = cfg["limits"]
-        if len(lim) != 2 or any(isinstance(v, bool) or not isinstance(v, int | float) or v <= 0 for v in lim):
-            raise ValueError(f"[lateral_law] limits = {lim!r} must be two positive numbers")
+        # The range LAT_LIM_ROLL/LAT_LIM_YAW take from the ground: above ACCEL_CMD's full scale the encoder would
+        # clamp the command without the 'saturated' flag, and a nan limit would make the saturation vanish.
+        if len(lim) != 2 or any(
+            isinstance(v, bool) or not isinstance(v, int | float) or not (0.0 < v <= LIMIT_MAX) for v in lim
+        ):
+            raise ValueError(
+                f"[lateral_law] limits = {lim!r} must be two finite numbers in (0, {LIMIT_MAX:g}] rad/s^2 "
+                "(ACCEL_CMD's full scale)"
+            )
         path = base / cfg["gains"] if cfg["gains"] else base / cfg["gains_dir"] / design_file(cfg["design"])
         return cls(
             load_gains(path),

@@ -71,6 +71,27 @@ SECTION = {
 
 _SHAPER_CODE = {"none": 0, "zv": 1, "zvd": 2, "ei": 3}
 
+# The plant's [robot] step_ms default (sim_plant/robot/model.py; the flight software does not import the plant,
+# a test fails if the two differ). The drives latch set points on the tick: the plant's steps must tile it.
+PLANT_STEP_MS_DEFAULT = 2.0
+
+
+def check_plant_step(section: dict[str, Any], tick_ns: int) -> None:
+    """[robot] step_ms (a plant key of the shared table) must divide the tick the drives latch on.
+
+    The plant cannot see the schedule; the task can, so the table is checked here, at load. A step longer than
+    the tick, or one that does not divide it, would be cut to fit it while the summary reported the one asked."""
+    v = section.get("step_ms", PLANT_STEP_MS_DEFAULT)
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0 or tick_ns <= 0:
+        return  # the plant's own check names a step that is no positive number
+    step_ns = max(1, round(v * 1e6))
+    if step_ns > tick_ns or tick_ns % step_ns:
+        divisors = [tick_ns // n / 1e6 for n in range(1, 9) if tick_ns % n == 0]
+        raise ValueError(
+            f"[robot] step_ms = {v:g} must divide the {tick_ns / 1e6:g} ms tick (the drives latch on it), "
+            f"e.g. {', '.join(f'{d:g}' for d in divisors[:4])}"
+        )
+
 
 def task_keys(section: dict[str, Any]) -> dict[str, Any]:
     """The flight software's part of the shared [robot] section."""
@@ -160,6 +181,7 @@ class RobotJointTask(Task):
     @classmethod
     def from_config(cls, section: dict[str, Any], base: Path, period_ns: int, minor_ns: int = 0) -> RobotJointTask:
         cfg = validate_section(task_keys(section), SECTION, "[robot]")
+        check_plant_step(section, minor_ns or period_ns)
         return cls(cfg, period_ns * 1e-9, minor_ns)
 
     def describe(self) -> dict[str, object]:
