@@ -76,6 +76,20 @@ def test_staging_timeline_is_fixed_by_the_thrust_tables() -> None:
         assert m.thrust_at(t) > 0.0, t
 
 
+def test_results_timeline_lists_only_what_happened(stage3_burnout: tuple[LaunchVehicle, Flight]) -> None:
+    """A run stopped at 50 s (fswemu run --duration 50) did not ignite the 4th stage at 700 s nor end at 773 s."""
+    m = make()
+    f = fly(m, 50.0, reference=PROGRAM)
+    res = m.results(f.t_ns, f.x)
+    happened, scheduled = res["timeline_s"], res["timeline_scheduled_s"]
+    assert isinstance(happened, dict) and isinstance(scheduled, dict)
+    assert set(happened) == {"release"} and all(v <= 50.0 for v in happened.values())
+    assert scheduled["stage4_ignition"] == 700.0 and scheduled["end"] == 773.0 and "stage1_burnout" in scheduled
+    m3, f3 = stage3_burnout
+    done = m3.results(f3.t_ns, f3.x)["timeline_s"]
+    assert isinstance(done, dict) and "stage3_burnout" in done and "stage4_ignition" not in done
+
+
 def test_mass_bookkeeping_per_stage() -> None:
     m = make()
     st = m.vehicle.stages

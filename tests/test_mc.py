@@ -8,6 +8,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -127,6 +128,9 @@ def test_dask_local_cluster_executor(campaign: Path, tmp_path: Path) -> None:
         out = tmp_path / "dask"
         r = fswemu("mc", str(MC), "--runs", "1", "--guidance", "pa+psg", "--executor", address, "--out", str(out), "-q")
         assert r.returncode == 0, r.stderr
+    timing = json.loads((out / "summary.json").read_text())["timing"]
+    assert (timing["workers"], timing["executor"]) == (1, address)  # the cluster's one thread, not this host's CPUs
+    assert "on the dask cluster (1 threads)" in r.stdout
     got = rows_of(out / "cases.csv")
     want = [w for w in rows_of(campaign / "cases.csv") if w["case"] == "0" and w["guidance"] == "pa+psg"]
     assert len(got) == 1
@@ -289,3 +293,269 @@ def test_an_executor_address_that_is_no_dask_scheduler_is_refused_in_seconds(tmp
         srv.close()
     assert r.returncode == 2 and "not a dask scheduler (no dask handshake in 5 s" in r.stderr
     assert "runs on" not in r.stderr  # refused before the campaign started
+
+
+def _children(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` (a campaign's local workers)."""
+    out = []
+    for p in Path("/proc").iterdir():
+        if p.name.isdigit():
+            try:
+                stat = (p / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(p.name))
+    return out
+
+
+def _kill_left_behind(pids: list[int]) -> None:
+    """Never leave a worker behind, whatever happened (one orphaned by its parent included)."""
+    import os
+    import signal
+
+    from conftest import alive
+
+    for w in pids:
+        if alive(w):
+            os.kill(w, signal.SIGKILL)
+
+
+@pytest.mark.parametrize(("signame", "code"), [("SIGTERM", 143), ("SIGHUP", 129)])
+def test_sigterm_stops_the_campaign_and_ends_its_workers(tmp_path: Path, signame: str, code: int) -> None:
+    """A signal to the main process alone (systemd, a batch system): the workers end with it, the rows stay."""
+    import os
+    import signal
+    import time
+
+    from conftest import alive, start_fswemu, stop, wait_for
+
+    out = tmp_path / "o"
+    partial = out / "cases.partial.csv"
+    proc = start_fswemu("mc", str(MC), "--runs", "20", "--guidance", "pa", "--workers", "2", "--out", str(out))
+    workers: list[int] = []
+    try:
+        wait_for(lambda: partial.exists() and len(partial.read_text().splitlines()) >= 2, 120, "a finished row")
+        workers += wait_for(lambda: _children(proc.pid) if len(_children(proc.pid)) >= 2 else None, 30, "2 workers")
+        os.kill(proc.pid, getattr(signal, signame))  # the main process only
+        t0 = time.monotonic()
+        _, err = proc.communicate(timeout=30)
+        took = time.monotonic() - t0
+    finally:
+        _kill_left_behind(workers)
+        stop(proc)
+    assert proc.returncode == code, err
+    wait_for(lambda: not any(alive(w) for w in workers), 5, "the workers to end")
+    assert "stopped after " in err and f"of 20 runs; their rows are in {partial}" in err and "Traceback" not in err
+    rows = list(csv.DictReader(partial.open()))
+    assert 1 <= len(rows) < 20 and all(r["apogee_km"] for r in rows)
+    assert took < 5.0  # no worker flies its case to the end first
+
+
+def test_ctrl_c_with_local_workers_stops_at_once(tmp_path: Path) -> None:
+    """Ctrl-C reaches the whole group: the workers ignore it and the parent ends them, instead of each finishing
+    its case and then flying the one it had prefetched."""
+    import os
+    import signal
+    import time
+
+    from conftest import alive, start_fswemu, stop, wait_for
+
+    out = tmp_path / "o"
+    partial = out / "cases.partial.csv"
+    proc = start_fswemu("mc", str(MC), "--runs", "20", "--guidance", "pa", "--workers", "2", "--out", str(out))
+    workers: list[int] = []
+    try:
+        wait_for(lambda: partial.exists() and len(partial.read_text().splitlines()) >= 2, 120, "a finished row")
+        workers += wait_for(lambda: _children(proc.pid) if len(_children(proc.pid)) >= 2 else None, 30, "2 workers")
+        n_at_stop = len(partial.read_text().splitlines())
+        os.killpg(proc.pid, signal.SIGINT)
+        t0 = time.monotonic()
+        _, err = proc.communicate(timeout=60)
+        took = time.monotonic() - t0
+    finally:
+        _kill_left_behind(workers)
+        stop(proc)
+    assert proc.returncode == 130, err
+    assert not any(alive(w) for w in workers)
+    assert took < 3.0, f"{took:.1f} s from Ctrl-C to the end"  # a case takes 2-6 s here (it was 10-12 s)
+    assert len(partial.read_text().splitlines()) <= n_at_stop + 1  # at most a row that was already finishing
+
+
+def test_a_dask_cluster_that_loses_its_only_worker_stops_the_campaign(tmp_path: Path) -> None:
+    """docs/launch.md: a lost dask worker stops the campaign, keeping its rows (it used to wait for ever)."""
+    distributed = pytest.importorskip("distributed")
+    import time
+
+    from conftest import stop, wait_for
+
+    out = tmp_path / "o"
+    partial = out / "cases.partial.csv"
+    code = (  # the CLI, with the no-worker wait shortened from 30 s
+        "import sys, tools.mc as m; m.DASK_NO_WORKERS_S = 3.0; from tools.cli import main; sys.exit(main(sys.argv[1:]))"
+    )
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    ) as cluster:
+        address = cluster.scheduler_address.replace("tcp://", "dask://")
+        args = ["mc", str(MC), "--runs", "3", "--guidance", "pa", "--executor", address, "--out", str(out)]
+        proc = subprocess.Popen(
+            [sys.executable, "-c", code, *args], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        try:
+            wait_for(lambda: partial.exists() and len(partial.read_text().splitlines()) >= 2, 120, "a finished row")
+            cluster.scale(0)  # its only worker goes
+            t0 = time.monotonic()
+            _, err = proc.communicate(timeout=60)
+            took = time.monotonic() - t0
+        finally:
+            stop(proc)
+    assert proc.returncode == 1, err
+    assert "the dask cluster has had no workers for 3 s" in err and "Traceback" not in err
+    assert len([x for x in err.splitlines() if "stopped after" in x]) == 1  # said once, in one line
+    assert "of 3 runs" in err and str(partial) in err
+    rows = list(csv.DictReader(partial.open()))
+    assert 1 <= len(rows) < 3 and not (out / "cases.csv").exists()
+    assert took < 30
+
+
+@pytest.fixture(scope="module")
+def one_pa_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subprocess.CompletedProcess[str]]:
+    """One case in mode pa alone (no mode none): case 0 aims at an alternate altitude (~780 km)."""
+    out = tmp_path_factory.mktemp("mc_pa")
+    r = fswemu("mc", str(MC), "--runs", "1", "--guidance", "pa", "--workers", "1", "--out", str(out), "-q")
+    assert r.returncode == 0, r.stderr
+    return out, r
+
+
+def test_pa_alternate_altitude_is_reported(one_pa_run: tuple[Path, subprocess.CompletedProcess[str]]) -> None:
+    out, _ = one_pa_run
+    row = rows_of(out / "cases.csv")[0]
+    assert abs(float(row["target_alt_km"]) - 750.0) > 1.0  # PA aimed elsewhere...
+    assert row["alternate_altitude"] == "1"  # ...and says so
+    s = json.loads((out / "summary.json").read_text())
+    assert s["modes"]["pa"]["alternate_altitude"] == 1
+    assert s["modes"]["pa"]["pa_not_converged"] == 0
+
+
+def test_summary_target_is_the_missions_and_one_run_has_no_sigma(
+    one_pa_run: tuple[Path, subprocess.CompletedProcess[str]],
+) -> None:
+    out, r = one_pa_run
+    s = json.loads((out / "summary.json").read_text())
+    assert s["target_alt_km"] == 750.0  # the mission's, not case 0's alternate
+    m = s["modes"]["pa"]
+    assert m["apogee_km"]["n"] == 1 and m["apogee_km"]["mean"] is not None
+    assert m["apogee_km"]["sigma"] is None and m["apogee_km"]["three_sigma"] is None  # undefined for one sample
+    line = next(x for x in r.stdout.splitlines() if x.startswith("pa "))
+    assert "+/- -" in line and "+/- 0.0" not in line
+
+
+def test_a_flight_that_does_not_reach_orbit_is_counted_and_said(tmp_path: Path) -> None:
+    out = tmp_path / "o"
+    r = fswemu(
+        "mc", str(MC), "--runs", "1", "--guidance", "pa", "--workers", "1", "--set", "scenario.duration_s=150",
+        "--out", str(out), "-q",
+    )
+    assert r.returncode == 0, r.stderr
+    row = rows_of(out / "cases.csv")[0]
+    assert row["reached_orbit"] == "0"
+    s = json.loads((out / "summary.json").read_text())
+    m = s["modes"]["pa"]
+    assert (m["runs"], m["reached_orbit"], m["not_in_orbit"]) == (1, 0, 1)
+    assert m["apogee_km"]["n"] == 0 and m["apogee_km"]["mean"] is None  # statistics over cases in orbit only
+    assert "reached orbit" in s["statistics_over"]
+    assert "warning: 1 of 1 pa cases did not reach orbit" in r.stderr
+
+
+def test_progress_names_the_budget_item_and_fits_the_terminal(monkeypatch: pytest.MonkeyPatch) -> None:
+    import io
+    import os
+
+    from tools.mc import Progress
+
+    err = io.StringIO()
+    err.isatty = lambda: True  # type: ignore[method-assign]
+    monkeypatch.setattr(sys, "stderr", err)
+    monkeypatch.setattr("shutil.get_terminal_size", lambda *a: os.terminal_size((60, 24)))
+    bar = Progress(1000, enabled=True)
+    bar.tick({"case": -1, "guidance": "pa+psg", "tag": "+cd_factor"})
+    text = err.getvalue()
+    assert text.startswith("\r") and text.endswith("\033[K")
+    line = text[1 : -len("\033[K")]
+    assert len(line) <= 59  # one column short of the terminal: no wrap, so \r redraws the whole line
+    bar2 = Progress(3, enabled=True)
+    monkeypatch.setattr("shutil.get_terminal_size", lambda *a: os.terminal_size((200, 24)))
+    err.truncate(0)
+    err.seek(0)
+    bar2.tick({"case": -1, "guidance": "pa", "tag": "+cd_factor"})
+    assert "last: +cd_factor pa" in err.getvalue() and "case -1" not in err.getvalue()
+
+
+def _saved_figures(monkeypatch: pytest.MonkeyPatch) -> list[Any]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    figs: list[Any] = []
+    real = Figure.savefig
+
+    def keep(self: Any, *a: Any, **kw: Any) -> None:
+        real(self, *a, **kw)
+        title = self._suptitle.get_window_extent(self.canvas.get_renderer()) if self._suptitle else None
+        figs.append((self, title))  # measured as drawn (the canvas goes with plt.close)
+
+    monkeypatch.setattr(Figure, "savefig", keep)
+    return figs
+
+
+def test_one_mode_dispersion_title_fits_and_budget_bars_do_not_overlap(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from tools.mc import plot_budget, plot_dispersion
+
+    figs = _saved_figures(monkeypatch)
+    c = load_campaign(MC, runs=2, modes=["pa"])
+    rows = [
+        {"guidance": "pa", "reached_orbit": True, "apogee_km": 760.0 + i, "perigee_km": 740.0 + i, "a_km": 7128.0}
+        | {"e": 1e-3}
+        for i in range(2)
+    ]
+    plot_dispersion(tmp_path / "d.png", c, rows, 750.0)
+    fig, box = figs[-1]
+    page = fig.bbox
+    assert page.x0 <= box.x0 and box.x1 <= page.x1 and box.y1 <= page.y1  # the title is inside the figure
+
+    c3 = load_campaign(MC, runs=1, modes=["none", "pa", "pa+psg"])
+    table = [
+        {"source": d.column, "sign": sign, "guidance": m, "d_apogee_km": 5.0, "d_perigee_km": -5.0}
+        for d in c3.dispersions
+        for sign in ("+3sigma", "-3sigma")
+        for m in c3.modes
+    ]
+    plot_budget(tmp_path / "b.png", c3, table)
+    ax = figs[-1][0].axes[0]
+    spans = sorted((p.get_y(), p.get_y() + p.get_height()) for p in ax.patches)
+    assert len(spans) == len(table)
+    import itertools
+
+    for (_, hi), (lo, _) in itertools.pairwise(spans):
+        assert lo >= hi - 1e-9  # no two bars (+3 sigma and -3 sigma of one mode included) share a y
+
+
+def test_summary_counts_pas_that_did_not_converge_and_cases_not_in_orbit() -> None:
+    from tools.mc import summarise
+
+    c = load_campaign(MC, runs=3, modes=["pa"])
+
+    def row(k: int, converged: bool, orbit: bool) -> dict[str, Any]:
+        r: dict[str, Any] = {"case": k, "guidance": "pa", "pa_converged": converged, "reached_orbit": orbit}
+        r.update({e: 750.0 + k for e in ("a_km", "e", "i_deg", "apogee_km", "perigee_km", "coast_apogee_km")})
+        return r | {"target_alt_km": 750.0, "alternate_altitude": False, "wall_s": 1.0, "cpu_s": 1.0}
+
+    s = summarise(c, [row(0, True, True), row(1, False, True), row(2, True, False)], 3.0, 1)
+    m = s["modes"]["pa"]
+    assert m["pa_not_converged"] == 1
+    assert (m["runs"], m["reached_orbit"], m["not_in_orbit"]) == (3, 2, 1)
+    assert m["apogee_km"]["n"] == 2 and m["apogee_km"]["max"] == 751.0  # case 2 (not in orbit) left out

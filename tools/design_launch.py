@@ -28,6 +28,7 @@ delta-V (circular speed at the target minus the nominal coast apogee speed) for 
 from __future__ import annotations
 
 import math
+import os
 import sys
 import tempfile
 import time
@@ -385,7 +386,7 @@ def _design(
     plant = Plant(r, cat)
     model = plant.models[0]
     if not isinstance(model, LaunchVehicle):
-        raise DesignError(f"{scenario}: the plant's first model is {model.name}, not launch_vehicle")
+        raise ConfigError(f"{scenario}: the plant's first model is {model.name}, not launch_vehicle")
     f = vehicle_facts(model, plant.tick_ns * 1e-9)
     # The default start is the last design (docs/launch.md): after a change of the vehicle data the
     # iteration starts near the old program.
@@ -468,12 +469,55 @@ def _design(
     )
 
 
+def _check_writable(out: Path) -> None:
+    """Said before a design of minutes: the mission file can be written there."""
+    parent = out.parent if str(out.parent) else Path(".")
+    if out.is_dir():
+        raise ConfigError(f"--out {out}: is a directory")
+    if not parent.is_dir():
+        raise ConfigError(f"--out {out}: no such directory {parent}")
+    if not os.access(parent, os.W_OK) or (out.exists() and not os.access(out, os.W_OK)):
+        raise ConfigError(f"--out {out}: not writable")
+
+
+def mission_differences(a: Path, b: Path) -> list[str]:
+    """The values of mission file ``b`` that differ from ``a``'s (``section.key: a -> b``)."""
+    import tomllib
+
+    def flat(t: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for k, v in t.items():
+            if isinstance(v, dict):
+                out.update(flat(v, f"{prefix}{k}."))
+            else:
+                out[f"{prefix}{k}"] = v
+        return out
+
+    fa, fb = flat(tomllib.loads(a.read_text())), flat(tomllib.loads(b.read_text()))
+    return [f"{k}: {fa.get(k)!r} -> {fb.get(k)!r}" for k in sorted(set(fa) | set(fb)) if fa.get(k) != fb.get(k)]
+
+
 def main_design_launch(scenario: Path | None, out: Path | None, *, verify: bool, quiet: bool) -> int:
+    """Design, write the mission file (``out``, else the tracked one), and with ``verify`` fly it with PA and
+    PA+PSG. ``verify`` without ``out`` writes nothing: it flies the new design from a temporary file and says how
+    it differs from the tracked mission file, which the tests and the documented campaigns are measured with."""
     scenario = scenario or DEFAULT_SCENARIO
+    try:
+        if out is not None:
+            _check_writable(out)
+        with tempfile.TemporaryDirectory(prefix="fswemu-design-") as tmp:
+            target = out if out is not None or not verify else Path(tmp) / "vls_mission.toml"
+            return _design_and_write(scenario, target, verify=verify, quiet=quiet, dry=out is None and verify)
+    except ConfigError as exc:
+        print(f"fswemu design launch: {exc}", file=sys.stderr)
+        return 2
+
+
+def _design_and_write(scenario: Path, out: Path | None, *, verify: bool, quiet: bool, dry: bool) -> int:
     out = out or DEFAULT_MISSION
     try:
         f, p, flight, history = design(scenario, quiet=quiet)
-    except (DesignError, ConfigError) as exc:
+    except DesignError as exc:
         print(f"fswemu design launch: {exc}", file=sys.stderr)
         return 1
     o = flight.orbit
@@ -485,7 +529,16 @@ def main_design_launch(scenario: Path | None, out: Path | None, *, verify: bool,
         "# Regenerate after changing sim_plant/launch_vehicle/vls.toml; see docs/launch.md."
     )
     out.write_text(mission_text(f, p, header=header))
-    print(f"wrote {out}")
+    if dry:
+        diffs = mission_differences(DEFAULT_MISSION, out)
+        print(
+            f"not written (--verify without --out): {DEFAULT_MISSION.relative_to(REPO)} "
+            + ("is what this design writes" if not diffs else f"differs from this design in {len(diffs)} values:")
+        )
+        for d in diffs:
+            print(f"  {d}")
+    else:
+        print(f"wrote {out}")
     print(
         f"nominal open loop: apogee {o['apogee_km']:.3f} km, perigee {o['perigee_km']:.3f} km, i {o['i_deg']:.4f} deg "
         f"({len(history)} iterations)"

@@ -17,14 +17,20 @@ with --error-budget error_budget.csv and error_budget.png.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import csv
+import io
 import json
 import math
 import os
+import shutil
+import signal
 import sys
+import textwrap
+import threading
 import time
 import tomllib
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,7 +43,18 @@ from tools import hostcpu
 MODES = ("none", "pa", "pa+psg")
 ELEMENTS = ("a_km", "e", "i_deg", "apogee_km", "perigee_km", "coast_apogee_km", "target_alt_km")
 TIMING_COLUMNS = ("wall_s", "cpu_s")  # measured on this host: not part of a case's result
-ORBIT_COLUMNS = ("apogee_km", "perigee_km", "a_km", "e", "i_deg", "coast_apogee_km", "t_stage4_ignition_s")
+ORBIT_COLUMNS = (
+    "reached_orbit",
+    "apogee_km",
+    "perigee_km",
+    "a_km",
+    "e",
+    "i_deg",
+    "coast_apogee_km",
+    "t_stage4_ignition_s",
+)
+# A case reached orbit when its 4th stage burnt out on a closed orbit whose perigee is above this altitude
+ORBIT_MIN_PERIGEE_KM = 100.0
 GUIDANCE_COLUMNS = (
     "target_alt_km",
     "alternate_altitude",
@@ -53,7 +70,45 @@ SEED_STRIDE = 1_000_000
 
 
 class McError(RuntimeError):
-    pass
+    """Bad input: one line, exit 2."""
+
+    code = 2
+
+
+class McStopped(McError):
+    """The campaign could not go on (a dask cluster left without workers): one line, the rows kept, exit 1."""
+
+    code = 1
+
+
+class Stopped(KeyboardInterrupt):
+    """SIGTERM or SIGHUP: stop like Ctrl-C (the workers ended, the rows kept), exit 128 + the signal."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+@contextlib.contextmanager
+def _stop_on_signals() -> Iterator[None]:
+    """While a campaign flies, SIGTERM and SIGHUP raise :class:`Stopped` in the main thread."""
+
+    fired: list[int] = []
+
+    def stop(signum: int, _frame: Any) -> None:
+        if not fired:  # once: a second signal must not interrupt the workers' shutdown
+            fired.append(signum)
+            raise Stopped(signum)
+
+    old: dict[signal.Signals, Any] = {}
+    if threading.current_thread() is threading.main_thread():
+        for s in (signal.SIGTERM, signal.SIGHUP):
+            old[s] = signal.signal(s, stop)
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 # -- the campaign definition ------------------------------------------------------------------------
@@ -258,15 +313,29 @@ def fly_case(job: Job) -> dict[str, Any]:
     row.update(dict(job.inputs))
     for k in ORBIT_COLUMNS:
         row[k] = orbit.get(k)
+    row["reached_orbit"] = reached_orbit(orbit)
     for k in GUIDANCE_COLUMNS:
         row[k] = g.get(k)
     row["stage4_ignition"] = orbit.get("stage4_ignition")
+    row["mission_target_alt_km"] = g.get("mission_target_alt_km")  # the mission's (not a column: summary.json)
     row["overruns"] = res.counters.get("task_overruns", 0)
     row["frame_overruns"] = res.counters.get("frame_overruns", 0)
     row["bus_frames"] = res.bus_frames
     row["wall_s"] = round(time.perf_counter() - t0, 3)
     row["cpu_s"] = round(time.thread_time() - c0, 3)  # what the host gave: wall - cpu is waiting or steal
     return row
+
+
+def reached_orbit(orbit: dict[str, Any]) -> bool:
+    """The 4th stage burnt out (the flight did not end before) on a closed orbit with its perigee above
+    ``ORBIT_MIN_PERIGEE_KM``."""
+    perigee = orbit.get("perigee_km")
+    return (
+        orbit.get("elements_at") == "stage4_burnout"
+        and orbit.get("apogee_km") is not None
+        and perigee is not None
+        and perigee > ORBIT_MIN_PERIGEE_KM
+    )
 
 
 def jobs(c: Campaign) -> list[Job]:
@@ -314,47 +383,143 @@ def _probe_dask_scheduler(address: str, hostport: str, timeout_s: float = 5.0) -
         )
 
 
-def _executor(workers: int, address: str | None) -> tuple[cf.Executor | None, Callable[[], None]]:
-    if address:
-        try:
-            from distributed import Client
-        except ImportError:
-            raise McError("--executor dask://... needs dask.distributed (pip install 'dask[distributed]')") from None
-        target = address.replace("dask://", "tcp://", 1) if address.startswith("dask://") else address
-        if target.startswith("tcp://"):
-            _probe_dask_scheduler(address, target[len("tcp://") :])
-        try:
-            client = Client(target, timeout=10)
-        except OSError as exc:
-            raise McError(f"--executor {address}: no dask scheduler there ({exc})") from None
-        return client.get_executor(), client.close
-    if workers <= 1:
-        return None, lambda: None
-    pool = cf.ProcessPoolExecutor(max_workers=workers)
-    return pool, lambda: pool.shutdown(cancel_futures=True)
+def _dask_target(address: str) -> tuple[str, str]:
+    """``dask://HOST:PORT`` (or ``tcp://HOST:PORT``) -> (``tcp://HOST:PORT``, ``HOST:PORT``); else refused."""
+    scheme, sep, hostport = address.partition("://")
+    host, _, port = hostport.rpartition(":")
+    if not sep or scheme not in ("dask", "tcp") or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise McError(f"--executor {address}: give dask://HOST:PORT (a dask.distributed scheduler)")
+    return f"tcp://{hostport}", hostport
+
+
+def _ignore_interrupts() -> None:
+    """A local worker's initializer: Ctrl-C and a hang-up reach the whole process group, and only the parent
+    decides (it cancels what has not started and terminates the workers, which then fly nothing more)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # the parent's terminate()
+
+
+DASK_NO_WORKERS_S = 30.0  # a dask cluster without a worker for this long stops the campaign (rows kept)
+DASK_POLL_S = 1.0
+
+
+class Workers:
+    """Where the cases fly: this process, local worker processes, or a dask cluster (connected at once, so a
+    bad address is refused before the campaign touches its DIR)."""
+
+    def __init__(self, workers: int = 1, address: str | None = None) -> None:
+        self.address = address
+        self.client: Any = None
+        self.pool: cf.ProcessPoolExecutor | None = None
+        self.ex: cf.Executor | None = None
+        self._futures: set[cf.Future[dict[str, Any]]] = set()
+        self.workers = workers
+        if address:
+            target, hostport = _dask_target(address)
+            try:
+                from distributed import Client
+            except ImportError:
+                raise McError(
+                    "--executor dask://... needs dask.distributed (pip install 'dask[distributed]')"
+                ) from None
+            _probe_dask_scheduler(address, hostport)
+            try:
+                self.client = Client(target, timeout=10)
+            except (OSError, TimeoutError) as exc:
+                raise McError(f"--executor {address}: no dask scheduler there ({exc})") from None
+            self.ex = self.client.get_executor()
+        elif workers > 1:
+            self.pool = cf.ProcessPoolExecutor(max_workers=workers, initializer=_ignore_interrupts)
+            self.ex = self.pool
+
+    def threads(self) -> int:
+        """How many cases fly at once: the local workers, or the dask cluster's threads (now)."""
+        if self.client is not None:
+            return int(sum(self.client.nthreads().values()))
+        return max(1, self.workers)
+
+    def describe(self) -> str:
+        if self.client is not None:
+            n = self.client.nthreads()
+            return f"the dask cluster at {self.address} ({sum(n.values())} thread(s) on {len(n)} worker(s))"
+        return f"{self.workers} local workers" if self.pool is not None else "this process"
+
+    def rows(self, todo: list[Job]) -> Iterator[dict[str, Any]]:
+        if self.ex is None:
+            for j in todo:
+                yield fly_case(j)
+            return
+        pending = {self.ex.submit(fly_case, j) for j in todo}
+        self._futures = set(pending)
+        no_workers_since: float | None = None
+        while pending:
+            done, pending = cf.wait(pending, timeout=DASK_POLL_S, return_when=cf.FIRST_COMPLETED)
+            for fut in done:
+                yield fut.result()
+            if done or self.client is None:
+                no_workers_since = None
+                continue
+            # nothing finished for a second: a dask cluster whose workers are all gone would wait for ever
+            try:
+                n = len(self.client.nthreads())
+            except (OSError, TimeoutError) as exc:
+                raise McStopped(f"--executor {self.address}: lost the dask scheduler ({exc})") from None
+            now = time.monotonic()
+            if n:
+                no_workers_since = None
+            elif no_workers_since is None:
+                no_workers_since = now
+            elif now - no_workers_since >= DASK_NO_WORKERS_S:
+                raise McStopped(
+                    f"--executor {self.address}: the dask cluster has had no workers for {DASK_NO_WORKERS_S:g} s"
+                )
+
+    def close(self, *, abort: bool = False) -> None:
+        """Release the workers; ``abort``: now, cancelling what is queued and ending what flies."""
+        if self.client is not None:
+            if abort:
+                for f in self._futures:
+                    f.cancel()
+            self.client.close()
+            self.client = None
+        elif self.pool is not None:
+            pool, self.pool = self.pool, None
+            if not abort:
+                pool.shutdown()
+                return
+            procs = list((pool._processes or {}).values())  # the workers, to end them now
+            for f in self._futures:
+                f.cancel()
+            for p in procs:
+                p.terminate()
+            pool.shutdown(wait=True, cancel_futures=True)
+            for p in procs:
+                p.join(5)
 
 
 def run_jobs(
-    todo: list[Job], *, workers: int = 1, executor: str | None = None, progress: bool = True
+    todo: list[Job],
+    *,
+    workers: int = 1,
+    executor: str | None = None,
+    progress: bool = True,
+    pool: Workers | None = None,
 ) -> Iterator[dict[str, Any]]:
-    """Fly ``todo`` and yield the rows as they finish (any order); a progress bar on stderr."""
+    """Fly ``todo`` and yield the rows as they finish (any order); a progress bar on stderr. ``pool`` (else one
+    made of ``workers`` and ``executor``) is closed at the end, and at once (its workers ended) on an error or
+    an interrupt."""
     bar = Progress(len(todo), enabled=progress)
-    ex, close = _executor(workers, executor)
+    w = pool if pool is not None else Workers(workers, executor)
+    ok = False
     try:
-        if ex is None:
-            for j in todo:
-                row = fly_case(j)
-                bar.tick(row)
-                yield row
-            return
-        futures = [ex.submit(fly_case, j) for j in todo]
-        for fut in cf.as_completed(futures):
-            row = fut.result()
+        for row in w.rows(todo):
             bar.tick(row)
             yield row
+        ok = True
     finally:
         bar.done()
-        close()
+        w.close(abort=not ok)
 
 
 class Progress:
@@ -376,14 +541,18 @@ class Progress:
         rate = el / self.n
         eta = rate * (self.total - self.n)
         pct = 100 * self.n // self.total
+        last = row.get("tag") or f"case {row['case']}"  # an error budget's item is its tag (+cd_factor)
         text = (
             f"{self.n}/{self.total} runs  {rate:.2f} s/run (wall)  ETA {int(eta // 60)}m{int(eta % 60):02d}s  "
-            f"last: case {row['case']} {row['guidance']}"
+            f"last: {last} {row['guidance']}"
         )
         if self.tty:
             w = 28
             fill = w * self.n // self.total
-            print(f"\r[{'#' * fill}{'.' * (w - fill)}] {text}\033[K", end="", file=sys.stderr, flush=True)
+            line = f"[{'#' * fill}{'.' * (w - fill)}] {text}"
+            # a line wider than the terminal wraps, and \r then redraws only its last part
+            line = line[: max(1, shutil.get_terminal_size().columns - 1)]
+            print(f"\r{line}\033[K", end="", file=sys.stderr, flush=True)
         elif pct >= self.next_pct or self.n == self.total:
             print(f"fswemu mc: {text}", file=sys.stderr, flush=True)
             self.next_pct = pct + 10
@@ -400,24 +569,35 @@ def stats(values: list[float]) -> dict[str, float | int | None]:
     x = np.array([v for v in values if v is not None and math.isfinite(v)], dtype=float)
     if x.size == 0:
         return {"n": 0, "mean": None, "sigma": None, "three_sigma": None, "min": None, "max": None}
-    sigma = float(x.std(ddof=1)) if x.size > 1 else 0.0
+    sigma = float(x.std(ddof=1)) if x.size > 1 else None  # one sample has no sigma
     return {
         "n": int(x.size),
         "mean": float(x.mean()),
         "sigma": sigma,
-        "three_sigma": 3.0 * sigma,
+        "three_sigma": 3.0 * sigma if sigma is not None else None,
         "min": float(x.min()),
         "max": float(x.max()),
     }
 
 
 def summarise(
-    c: Campaign, rows: list[dict[str, Any]], wall_s: float, workers: int, steal_pct: float | None = None
+    c: Campaign,
+    rows: list[dict[str, Any]],
+    wall_s: float,
+    workers: int,
+    steal_pct: float | None = None,
+    executor: str | None = None,
 ) -> dict[str, Any]:
-    out: dict[str, Any] = {"campaign": c.manifest(), "modes": {}}
+    out: dict[str, Any] = {
+        "campaign": c.manifest(),
+        "statistics_over": "the cases that reached orbit "
+        f"(4th-stage burnout, perigee above {ORBIT_MIN_PERIGEE_KM:g} km)",
+        "modes": {},
+    }
     for mode in c.modes:
-        rs = [r for r in rows if r["guidance"] == mode]
-        m: dict[str, Any] = {"runs": len(rs)}
+        every = [r for r in rows if r["guidance"] == mode]
+        rs = [r for r in every if r.get("reached_orbit")]
+        m: dict[str, Any] = {"runs": len(every), "reached_orbit": len(rs), "not_in_orbit": len(every) - len(rs)}
         for k in ELEMENTS:
             m[k] = stats([r[k] for r in rs])
         m["coast_apogee_error_km"] = stats(
@@ -427,10 +607,11 @@ def summarise(
                 if r["coast_apogee_km"] is not None and r["target_alt_km"] is not None
             ]
         )
-        m["unbound"] = sum(1 for r in rs if r["apogee_km"] is None)
-        m["alternate_altitude"] = sum(1 for r in rs if r.get("alternate_altitude"))
-        m["psg_fallbacks"] = sum(int(r.get("psg_fallbacks") or 0) for r in rs)
-        m["deadline_misses"] = sum(int(r.get("deadline_misses") or 0) for r in rs)
+        m["unbound"] = sum(1 for r in every if r["apogee_km"] is None)
+        m["alternate_altitude"] = sum(1 for r in every if r.get("alternate_altitude"))
+        m["pa_not_converged"] = sum(1 for r in every if r.get("pa_converged") is False)
+        m["psg_fallbacks"] = sum(int(r.get("psg_fallbacks") or 0) for r in every)
+        m["deadline_misses"] = sum(int(r.get("deadline_misses") or 0) for r in every)
         out["modes"][mode] = m
     ratios: dict[str, float | None] = {}
     mm = out["modes"]
@@ -451,7 +632,8 @@ def summarise(
     out["timing"] = {
         "runs": len(rows),
         "wall_s": round(wall_s, 2),
-        "workers": workers,
+        "workers": workers,  # cases flown at once: local workers, or the dask cluster's threads at the start
+        "executor": executor or "local",
         "mean_run_s": round(run_wall / len(rows), 3) if rows else None,
         "mean_run_cpu_s": round(cpu / len(rows), 3) if rows else None,
         "runs_per_core_hour": round(3600.0 * len(rows) / cpu, 1) if cpu else None,  # per hour of CPU received
@@ -496,6 +678,7 @@ def _fly_keeping_rows(
     *,
     progress: bool,
     cols: list[str] | None = None,
+    pool: Workers | None = None,
 ) -> list[dict[str, Any]]:
     """Fly the campaign, each row on disk as it comes in: a campaign stopped at 90 % (Ctrl-C, a case that
     raised, a lost dask worker) keeps the 90 % in ``partial``, and says so."""
@@ -503,12 +686,15 @@ def _fly_keeping_rows(
     rows: list[dict[str, Any]] = []
     try:
         with partial.open("w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(cols)
-            for r in run_jobs(todo, workers=workers, executor=executor, progress=progress):
+            csv.writer(fh).writerow(cols)
+            for r in run_jobs(todo, workers=workers, executor=executor, progress=progress, pool=pool):
                 rows.append(r)
-                w.writerow([_cell(r.get(k)) for k in cols])
+                line = io.StringIO()
+                csv.writer(line).writerow([_cell(r.get(k)) for k in cols])
+                fh.write(line.getvalue())  # one write: a signal between two rows cannot tear one
                 fh.flush()
+    except McStopped as exc:  # one line, said by main_mc
+        raise McStopped(f"stopped after {len(rows)} of {len(todo)} runs ({exc}); their rows are in {partial}") from None
     except BaseException:
         print(
             f"fswemu mc: stopped after {len(rows)} of {len(todo)} runs; their rows are in {partial}", file=sys.stderr
@@ -536,8 +722,9 @@ def plot_dispersion(path: Path, c: Campaign, rows: list[dict[str, Any]], target_
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(2, len(c.modes), figsize=(4.4 * len(c.modes), 8.0), squeeze=False)
-    bound = [r for r in rows if r["apogee_km"] is not None and r["perigee_km"] is not None]
+    width = 4.4 * len(c.modes)
+    fig, axes = plt.subplots(2, len(c.modes), figsize=(width, 8.0), squeeze=False)
+    bound = [r for r in rows if r.get("reached_orbit") and r["apogee_km"] is not None and r["perigee_km"] is not None]
     if bound:
         lo = min(min(r["perigee_km"] for r in bound), target_km) - 10
         hi = max(max(r["apogee_km"] for r in bound), target_km) + 10
@@ -556,7 +743,11 @@ def plot_dispersion(path: Path, c: Campaign, rows: list[dict[str, Any]], target_
         ax.set_xlabel("perigee altitude (km)")
         ax.set_ylabel("apogee altitude (km)")
         a = np.array([r["a_km"] for r in rs]) if rs else np.zeros(0)
-        ax.set_title(f"{mode}: {len(rs)} runs\nsigma(a) {a.std(ddof=1) if a.size > 1 else 0:.1f} km", fontsize=10)
+        sig = f"{a.std(ddof=1):.1f} km" if a.size > 1 else "- (one run)"
+        lost = sum(1 for r in rows if r["guidance"] == mode) - len(rs)
+        ax.set_title(
+            f"{mode}: {len(rs)} runs" + (f" ({lost} not in orbit)" if lost else "") + f"\nsigma(a) {sig}", fontsize=10
+        )
         ax.grid(alpha=0.3)
         ax2 = axes[1][j]
         ax2.hist([r["e"] for r in rs], bins=30, range=(0.0, e_max), color="C1")
@@ -564,7 +755,8 @@ def plot_dispersion(path: Path, c: Campaign, rows: list[dict[str, Any]], target_
         ax2.set_title(f"eccentricity: mean {es.mean() if es.size else 0:.4f}", fontsize=10)
         ax2.set_xlabel("e")
         ax2.set_ylabel("runs")
-    fig.suptitle(f"{c.scenario.name}: injection orbits (target {target_km:g} km circular)")
+    title = f"{c.scenario.name}: injection orbits (target {target_km:g} km circular)"
+    fig.suptitle(textwrap.fill(title, width=int(9 * width)))  # one mode's figure is narrower than the line
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -606,12 +798,16 @@ def budget_jobs(c: Campaign) -> list[Job]:
 BUDGET_PARTIAL_CSV = "error_budget.partial.csv"  # the error budget's flown cases while it flies (or stopped)
 
 
-def error_budget(c: Campaign, out: Path, *, workers: int, executor: str | None, progress: bool) -> dict[str, Any]:
+def error_budget(
+    c: Campaign, out: Path, *, workers: int, executor: str | None, progress: bool, pool: Workers | None = None
+) -> dict[str, Any]:
     partial = out / BUDGET_PARTIAL_CSV
     for stale in ("error_budget.csv", "error_budget.png", "error_budget.json"):  # an earlier budget's
         (out / stale).unlink(missing_ok=True)
     todo = budget_jobs(c)
-    rows = _fly_keeping_rows(partial, c, todo, workers, executor, progress=progress, cols=["tag", *columns(c)])
+    rows = _fly_keeping_rows(
+        partial, c, todo, workers, executor, progress=progress, cols=["tag", *columns(c)], pool=pool
+    )
     nominal = {r["guidance"]: r for r in rows if r["tag"] == "nominal"}
     table = []
     for r in rows:
@@ -670,19 +866,19 @@ def plot_budget(path: Path, c: Campaign, table: list[dict[str, Any]]) -> None:
     h = 0.8 / max(1, len(c.modes))
     for ax, what in zip(axes[0], ("d_apogee_km", "d_perigee_km"), strict=True):
         for j, mode in enumerate(c.modes):
-            for sign, hatch in (("+3sigma", ""), ("-3sigma", "//")):
+            for sign, hatch, dy in (("+3sigma", "", -h / 4), ("-3sigma", "//", h / 4)):
                 ys, xs = [], []
                 for i, s in enumerate(sources):
                     t = next(
                         (t for t in table if t["source"] == s and t["guidance"] == mode and t["sign"] == sign), None
                     )
                     if t is not None and t[what] is not None:
-                        ys.append(i + (j - (len(c.modes) - 1) / 2) * h)
+                        ys.append(i + (j - (len(c.modes) - 1) / 2) * h + dy)  # +3 sigma above -3 sigma, apart
                         xs.append(t[what])
                 ax.barh(
                     ys,
                     xs,
-                    height=h,
+                    height=h / 2,
                     color=f"C{j}",
                     alpha=0.85 if sign == "+3sigma" else 0.45,
                     hatch=hatch,
@@ -703,37 +899,68 @@ def plot_budget(path: Path, c: Campaign, table: list[dict[str, Any]]) -> None:
 # -- rerun -------------------------------------------------------------------------------------------
 
 
-def rerun(out: Path, case: int, mode: str | None) -> int:
+def _load_manifest(out: Path) -> Campaign:
+    """The campaign of DIR/campaign.json, or one line saying why DIR holds none."""
+    path = out / "campaign.json"
     try:
-        manifest = json.loads((out / "campaign.json").read_text())
+        manifest = json.loads(path.read_text())
     except FileNotFoundError:
         raise McError(f"{out}: no campaign.json (is this the --out directory of fswemu mc?)") from None
-    c = Campaign(
-        Path(manifest["scenario"]),
-        tuple(manifest["sets"]),
-        int(manifest["seed"]),
-        int(manifest["runs"]),
-        tuple(manifest["modes"]),
-        tuple(
-            Dispersion(d["key"], d["index"], float(d["nominal"]), float(d["three_sigma"]))
-            for d in manifest["dispersions"]
-        ),
-    )
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise McError(f"{out} is not a valid campaign ({path.name} is not JSON: {exc})") from None
+    try:
+        c = Campaign(
+            Path(manifest["scenario"]),
+            tuple(str(s) for s in manifest["sets"]),
+            int(manifest["seed"]),
+            int(manifest["runs"]),
+            tuple(str(m) for m in manifest["modes"]),
+            tuple(
+                Dispersion(
+                    str(d["key"]),
+                    None if d["index"] is None else int(d["index"]),
+                    float(d["nominal"]),
+                    float(d["three_sigma"]),
+                )
+                for d in manifest["dispersions"]
+            ),
+        )
+    except KeyError as exc:
+        raise McError(f"{out} is not a valid campaign ({path.name} has no {exc.args[0]!r})") from None
+    except (TypeError, ValueError, AttributeError) as exc:
+        raise McError(f"{out} is not a valid campaign ({path.name}: {exc})") from None
+    bad = [m for m in c.modes if m not in MODES]
+    if bad or not c.modes:
+        raise McError(f"{out} is not a valid campaign ({path.name}: modes {list(c.modes)})")
+    return c
+
+
+def rerun(out: Path, case: int, modes: list[str] | None) -> int:
+    c = _load_manifest(out)
+    for m in modes or ():
+        if m not in MODES:
+            raise McError(f"--guidance {m!r}: not one of {', '.join(MODES)}")
     # A campaign stopped before its end left only the rows it finished: those re-run as well
     table = out / "cases.csv" if (out / "cases.csv").exists() or not (out / PARTIAL_CSV).exists() else out / PARTIAL_CSV
-    recorded = [r for r in read_cases(table) if int(r["case"]) == case]
-    if mode is not None:
-        recorded = [r for r in recorded if r["guidance"] == mode]
+    try:
+        recorded = [r for r in read_cases(table) if int(r["case"]) == case]
+    except (KeyError, ValueError, TypeError) as exc:
+        raise McError(f"{out} is not a valid campaign ({table.name}: a row without a case number: {exc})") from None
+    if modes:
+        recorded = [r for r in recorded if r["guidance"] in modes]
     if not recorded:
-        raise McError(f"{table} has no case {case}{f' in mode {mode}' if mode else ''}")
+        raise McError(f"{table} has no case {case}" + (f" in mode {', '.join(modes)}" if modes else ""))
     values = draw(c, case)
     ok = True
     cols = columns(c)
     for rec in recorded:
         m = rec["guidance"]
+        if m not in c.modes:
+            raise McError(f"{out} is not a valid campaign ({table.name}: case {case} in mode {m!r})")
         sets = case_sets(c, values, m)
         row = fly_case(Job(str(c.scenario), sets, c.case_seed(case), case, m, tuple(values.items())))
-        diffs = [k for k in cols if k not in TIMING_COLUMNS and _cell(row.get(k)) != rec.get(k, "")]
+        # the columns the table has (one written before a column was added compares on the ones it has)
+        diffs = [k for k in cols if k not in TIMING_COLUMNS and k in rec and _cell(row.get(k)) != rec[k]]
         same = not diffs
         ok &= same
         print(
@@ -754,6 +981,57 @@ def rerun(out: Path, case: int, mode: str | None) -> int:
 
 # -- the command -------------------------------------------------------------------------------------
 
+CAMPAIGN_FILES = ("cases.csv", PARTIAL_CSV, "summary.json", "dispersion.png")  # what a new campaign replaces
+
+
+def _refuse_ignored_options(
+    *,
+    scenario: Path | None,
+    runs: int | None,
+    workers: int,
+    executor: str | None,
+    seed: int | None,
+    sets: list[str],
+    error_budget_only: bool,
+    rerun_dir: Path | None,
+    case: int | None,
+    out: Path | None,
+) -> None:
+    """An option that would be silently ignored is refused (one line) instead."""
+    if rerun_dir is not None:
+        given = [
+            name
+            for name, v in (
+                ("a SCENARIO", scenario is not None),
+                ("--runs", runs is not None),
+                ("--seed", seed is not None),
+                ("--set", bool(sets)),
+                ("--error-budget", error_budget_only),
+                ("--executor", bool(executor)),
+                ("--out", out is not None),
+            )
+            if v
+        ]
+        if given:
+            raise McError(
+                f"--rerun DIR re-flies a case exactly as DIR/campaign.json recorded it: {', '.join(given)} "
+                "would be ignored (only --case and --guidance apply)"
+            )
+        if case is None:
+            raise McError("--rerun DIR needs --case K")
+        return
+    if case is not None:
+        raise McError(f"--case {case} is for --rerun DIR (re-fly one case of a campaign)")
+    if error_budget_only and runs is not None:
+        raise McError(f"--runs {runs} has no meaning with --error-budget (it flies each source alone at +/-3 sigma)")
+    if workers < 1:
+        raise McError(f"--workers {workers}: at least one worker")
+    if executor and workers != default_workers():  # the CLI gives the CPU count when --workers is not given
+        raise McError(
+            f"--workers {workers} with --executor {executor}: the dask cluster's workers fly the cases; "
+            "give one of the two"
+        )
+
 
 def main_mc(
     scenario: Path | None,
@@ -770,52 +1048,70 @@ def main_mc(
     case: int | None,
     quiet: bool,
 ) -> int:
+    pool: Workers | None = None
     try:
+        _refuse_ignored_options(
+            scenario=scenario,
+            runs=runs,
+            workers=workers,
+            executor=executor,
+            seed=seed,
+            sets=sets,
+            error_budget_only=error_budget_only,
+            rerun_dir=rerun_dir,
+            case=case,
+            out=out,
+        )
         if rerun_dir is not None:
-            if case is None:
-                raise McError("--rerun DIR needs --case K")
-            return rerun(rerun_dir, case, modes[0] if modes and len(modes) == 1 else None)
+            assert case is not None
+            return rerun(rerun_dir, case, modes)
         if scenario is None:
             raise McError("give a SCENARIO (or --rerun DIR --case K)")
-        if workers < 1:
-            raise McError(f"--workers {workers}: at least one worker")
         if out is None:
             raise McError("--out DIR is required")
-        if executor and executor.startswith(("dask://", "tcp://")):  # said before anything starts
-            _probe_dask_scheduler(executor, executor.split("://", 1)[1])
+        if executor:  # said before anything starts
+            _dask_target(executor)
         c = load_campaign(scenario, sets, runs=runs, seed=seed, modes=modes)
+        if error_budget_only and not c.dispersions:
+            raise McError(f"{scenario}: --error-budget needs [mc.dispersions]")
         if not c.dispersions and not error_budget_only:
             print(f"fswemu mc: note: {scenario} disperses nothing ([mc.dispersions] is empty)", file=sys.stderr)
+        # the workers (a dask cluster connected) before DIR is touched: a bad address leaves an old campaign
+        pool = Workers(workers, executor)
         out.mkdir(parents=True, exist_ok=True)
-        if not error_budget_only:  # an earlier campaign's rows no longer match campaign.json (nor --rerun)
-            (out / "campaign.json").write_text(json.dumps(c.manifest(), indent=2) + "\n")
-            for stale in ("cases.csv", PARTIAL_CSV):
+        if not error_budget_only:  # an earlier campaign's files no longer match campaign.json (nor --rerun)
+            for stale in CAMPAIGN_FILES:
                 (out / stale).unlink(missing_ok=True)
+            (out / "campaign.json").write_text(json.dumps(c.manifest(), indent=2) + "\n")
         t0 = time.perf_counter()
         cpu0 = hostcpu.snapshot()
-        if error_budget_only:
-            if not c.dispersions:
-                raise McError(f"{scenario}: --error-budget needs [mc.dispersions]")
-            eb = error_budget(c, out, workers=workers, executor=executor, progress=not quiet)
-            print(
-                f"wrote {out / 'error_budget.csv'}, {out / 'error_budget.png'} and {out / 'error_budget.json'} "
-                f"({time.perf_counter() - t0:.0f} s)"
+        where = pool.describe()
+        n_workers = pool.threads()
+        with _stop_on_signals():
+            if error_budget_only:
+                p, pool = pool, None  # run_jobs closes it
+                eb = error_budget(c, out, workers=workers, executor=executor, progress=not quiet, pool=p)
+                print(
+                    f"wrote {out / 'error_budget.csv'}, {out / 'error_budget.png'} and {out / 'error_budget.json'} "
+                    f"({time.perf_counter() - t0:.0f} s)"
+                )
+                _print_budget(eb["rows"])
+                return 0
+            todo = jobs(c)
+            if not quiet:
+                print(
+                    f"fswemu mc: {c.runs} cases x {len(c.modes)} modes ({', '.join(c.modes)}) = {len(todo)} runs "
+                    f"on {where}",
+                    file=sys.stderr,
+                )
+            p, pool = pool, None
+            rows = _order(
+                c, _fly_keeping_rows(out / PARTIAL_CSV, c, todo, workers, executor, progress=not quiet, pool=p)
             )
-            _print_budget(eb["rows"])
-            return 0
-        todo = jobs(c)
-        if not quiet:
-            where = executor or (f"{workers} local workers" if workers > 1 else "this process")
-            print(
-                f"fswemu mc: {c.runs} cases x {len(c.modes)} modes ({', '.join(c.modes)}) = {len(todo)} runs "
-                f"on {where}",
-                file=sys.stderr,
-            )
-        rows = _order(c, _fly_keeping_rows(out / PARTIAL_CSV, c, todo, workers, executor, progress=not quiet))
         wall = time.perf_counter() - t0
         write_cases(out / "cases.csv", c, rows)
         (out / PARTIAL_CSV).unlink()
-        summary = summarise(c, rows, wall, workers, hostcpu.steal_pct(cpu0, hostcpu.snapshot()))
+        summary = summarise(c, rows, wall, n_workers, hostcpu.steal_pct(cpu0, hostcpu.snapshot()), executor)
         target = _target_km(rows)
         summary["target_alt_km"] = target
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -824,19 +1120,25 @@ def main_mc(
         return 0
     except McError as exc:
         print(f"fswemu mc: {exc}", file=sys.stderr)
-        return 2
+        return exc.code
+    except Stopped as exc:  # SIGTERM, SIGHUP: the rows kept (said), the workers ended
+        return 128 + exc.signum
+    finally:
+        if pool is not None:  # made, and not handed to run_jobs (which closes it)
+            pool.close(abort=True)
 
 
 def _target_km(rows: list[dict[str, Any]]) -> float:
-    vals = [r["target_alt_km"] for r in rows if r["guidance"] == "none" and r["target_alt_km"] is not None]
-    vals = vals or [r["target_alt_km"] for r in rows if r["target_alt_km"] is not None]
+    """The mission's target altitude (not a case's aimed, alternate, altitude)."""
+    vals = [r["mission_target_alt_km"] for r in rows if r.get("mission_target_alt_km") is not None]
     return float(vals[0]) if vals else float("nan")
 
 
 def _fmt(s: dict[str, Any], digits: int) -> str:
     if s["mean"] is None:
         return "-"
-    return f"{s['mean']:.{digits}f} +/- {s['sigma']:.{digits}f}"
+    sigma = "-" if s["sigma"] is None else f"{s['sigma']:.{digits}f}"  # one run has no sigma
+    return f"{s['mean']:.{digits}f} +/- {sigma}"
 
 
 def _print_summary(c: Campaign, s: dict[str, Any], out: Path) -> None:
@@ -849,12 +1151,22 @@ def _print_summary(c: Campaign, s: dict[str, Any], out: Path) -> None:
             f"{_fmt(m['e'], 5):>18s} {_fmt(m['coast_apogee_error_km'], 2):>20s}"
             + (f"  ({m['alternate_altitude']} alternate altitude)" if m["alternate_altitude"] else "")
         )
+    for mode, m in s["modes"].items():
+        if m["not_in_orbit"]:
+            print(
+                f"fswemu mc: warning: {m['not_in_orbit']} of {m['runs']} {mode} cases did not reach orbit; the "
+                f"statistics are over the {m['reached_orbit']} that did",
+                file=sys.stderr,
+            )
+        if m["pa_not_converged"]:
+            print(f"fswemu mc: warning: PA did not converge in {m['pa_not_converged']} {mode} cases", file=sys.stderr)
     r = s["sigma_ratios"]
     if r.get("sigma_coast_apogee_error_km_none_over_pa+psg"):
         print(f"sigma(coast apogee - target): none / pa+psg = {r['sigma_coast_apogee_error_km_none_over_pa+psg']:.1f}")
     t = s["timing"]
+    on = f"{t['workers']} worker(s)" if t["executor"] == "local" else f"the dask cluster ({t['workers']} threads)"
     print(
-        f"{t['runs']} runs in {t['wall_s']:.0f} s wall on {t['workers']} worker(s): {t['mean_run_s']} s per run, "
+        f"{t['runs']} runs in {t['wall_s']:.0f} s wall on {on}: {t['mean_run_s']} s per run, "
         f"{t['runs_per_core_hour']} runs per core-hour of CPU received"
         + (f"; the host took {t['host_steal_pct']:.0f} % of this machine's CPU" if t.get("host_steal_pct") else "")
     )

@@ -70,9 +70,19 @@ _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 
 
+# rad: the largest attitude dispersion a case may set (20 deg; the note's are 1-2 deg at 3 sigma). Beyond it
+# the angles wrap or turn the vehicle round, which is no dispersion but a configuration error.
+MAX_ATTITUDE_DISPERSION_RAD = 0.35
+
+
 def _two_angles(v: Any) -> str | None:
     if len(v) != 2 or any(isinstance(a, bool) or not isinstance(a, int | float) for a in v):
         return "must be two angles [pitch, yaw] in rad"
+    for i, a in enumerate(v):
+        if not math.isfinite(a):
+            return f"element {i} ({a!r}) is not a finite number"
+        if abs(a) > MAX_ATTITUDE_DISPERSION_RAD:
+            return f"element {i} ({a!r}) is beyond +/-{MAX_ATTITUDE_DISPERSION_RAD:g} rad"
     return None
 
 
@@ -107,7 +117,13 @@ SECTION = {
     "stage4_misalignment_rad": Field(
         "list", [0.0, 0.0], check=_two_angles, doc="dispersion: 4th-stage thrust misalignment [pitch, yaw] (rad)"
     ),
-    "stage3_attitude_error_rad": Field("float", 0.0, doc="dispersion: added to theta_r during the 3rd-stage burn"),
+    "stage3_attitude_error_rad": Field(
+        "float",
+        0.0,
+        minimum=-MAX_ATTITUDE_DISPERSION_RAD,
+        maximum=MAX_ATTITUDE_DISPERSION_RAD,
+        doc="dispersion: added to theta_r during the 3rd-stage burn",
+    ),
     "gravity": Field("str", "j2", choices=GRAVITY, doc="j2 (default), central (mu/r^2) or none (tests)"),
     "drag": Field("bool", True, doc="aerodynamic drag on (false: tests)"),
     "integrator_max_step_ms": Field(
@@ -691,6 +707,8 @@ class LaunchVehicle(PlantModel):
             "t_spin_up_s": min(self.t_spin, self.t_ign[3]) if self.coast_apogee_km is not None else None,
             "liftoff_mass_kg": self.liftoff_mass,
             "launch_azimuth_deg": math.degrees(self.azimuth),
-            "timeline_s": self.timeline(),
+            # what happened by the end of the run; what was still to come is apart, and marked so
+            "timeline_s": {k: v for k, v in self.timeline().items() if v <= t_ns * 1e-9 + 1e-9},
+            "timeline_scheduled_s": {k: v for k, v in self.timeline().items() if v > t_ns * 1e-9 + 1e-9},
             "dispersions": dict(self.dispersions),
         }

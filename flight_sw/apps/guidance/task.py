@@ -283,6 +283,7 @@ class GuidanceTask(Task):
                 f"residual {sol.residual:.2e}, target {m.aimed_altitude_km(sol.target_radius):.1f} km)",
                 EVENT_INFO if sol.converged else EVENT_WARNING,
             )
+            self._note_alternate(ctx, sol, "PA")
         else:
             lim = math.radians(m.psg["omega_limit_deg_s"])
             self.psg_solves += 1
@@ -297,18 +298,7 @@ class GuidanceTask(Task):
                     f"{sol.residual:.2e}); holding omega {math.degrees(self.omega):.5f} deg/s",
                     EVENT_WARNING,
                 )
-            # The nominal vehicle has no energy margin by design (docs/launch.md), so it aims a few
-            # hundred metres low as often as not: reported as an alternate altitude only beyond 1 km.
-            lower = abs(m.r_aim - sol.target_radius) > ALTERNATE_REPORT_M
-            if lower and not self.alternate_used:
-                ctx.event(
-                    "alternate_altitude",
-                    f"energy {'short' if sol.target_radius < m.r_aim else 'in excess'}: PSG aims at "
-                    f"{m.aimed_altitude_km(sol.target_radius):.1f} km "
-                    f"instead of {(m.r_target - m.r_earth) / 1e3:.1f} km",
-                    EVENT_WARNING,
-                )
-            self.alternate_used = self.alternate_used or lower
+            self._note_alternate(ctx, sol, "PSG")
             ctx.event(
                 "psg_solution",
                 f"PSG omega {math.degrees(self.omega):.5f} deg/s ({sol.iterations} predictions, residual "
@@ -319,6 +309,23 @@ class GuidanceTask(Task):
             self.cmd_mode = CMD_PSG
         self.last = sol
         self.status_due = True
+
+    def _note_alternate(self, ctx: TaskContext, sol: psg.PsgSolution, who: str) -> None:
+        """An alternate altitude aimed at (by PA's solve or PSG's): event once, ``alternate_altitude`` in the summary.
+
+        The nominal vehicle has no energy margin by design (docs/launch.md), so it aims a few hundred metres
+        low as often as not: reported as an alternate altitude only beyond 1 km."""
+        m = self.m
+        alternate = abs(m.r_aim - sol.target_radius) > ALTERNATE_REPORT_M
+        if alternate and not self.alternate_used:
+            ctx.event(
+                "alternate_altitude",
+                f"energy {'short' if sol.target_radius < m.r_aim else 'in excess'}: {who} aims at "
+                f"{m.aimed_altitude_km(sol.target_radius):.1f} km "
+                f"instead of {(m.r_target - m.r_earth) / 1e3:.1f} km",
+                EVENT_WARNING,
+            )
+        self.alternate_used = self.alternate_used or alternate
 
     # -- one activation ------------------------------------------------------------------------------
     def step(self, ctx: TaskContext) -> Sequence[Sequence[float] | None]:
@@ -500,6 +507,7 @@ class GuidanceTask(Task):
             "max_iterations": self.max_iterations,
             "last_residual": last.residual if last is not None else None,
             "target_alt_km": m.aimed_altitude_km(last.target_radius if last is not None else m.r_aim),
+            "mission_target_alt_km": (m.r_target - m.r_earth) / 1e3,
             "alternate_altitude": self.alternate_used,
             "omega_final_deg_s": math.degrees(self.omega),
             "t_stage3_ignition_s": self.t_ign3,
