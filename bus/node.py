@@ -31,6 +31,11 @@ class BusConnectionError(ConnectionError):
     pass
 
 
+# How long a run's processes wait for the hub to answer their HELLO: it is up already (the runner waited for it),
+# but on a loaded machine (a test suite and a compiler beside it) its answer has taken over 5 s.
+BUS_CONNECT_TIMEOUT_S = 30.0
+
+
 class BusNode:
     """One participant on a hub channel (role 'node') or a passive tap (role 'monitor')."""
 

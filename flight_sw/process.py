@@ -13,7 +13,7 @@ from pathlib import Path
 
 from bus import rtclock
 from bus.catalogue import load_catalogue
-from bus.node import BusConnectionError, BusNode
+from bus.node import BUS_CONNECT_TIMEOUT_S, BusConnectionError, BusNode
 from bus.schema import ConfigError
 from bus.telemetry import REC_FINAL, REC_HELLO, TelemetryLink, pack_json
 from bus.wire import FSW_NODE_ID, PLANT_NODE_ID, pack_frames
@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     tel = TelemetryLink(args.telemetry or None)
     try:
-        node = BusNode(args.channel, "fsw", node_id=FSW_NODE_ID)
+        node = BusNode(args.channel, "fsw", node_id=FSW_NODE_ID, connect_timeout_s=BUS_CONNECT_TIMEOUT_S)
     except BusConnectionError as exc:
         print(f"fswemu fsw: {exc}", file=sys.stderr)
         return 3

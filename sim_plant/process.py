@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from bus.catalogue import Catalogue, MessageSpec, load_catalogue
-from bus.node import BusConnectionError, BusNode
+from bus.node import BUS_CONNECT_TIMEOUT_S, BusConnectionError, BusNode
 from bus.schema import ConfigError, Field, validate_section
 from bus.telemetry import REC_EVENT, REC_FINAL, REC_HELLO, REC_ORBIT, TelemetryLink, pack_json, truth_packer
 from bus.wire import (
@@ -544,7 +544,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     tel.flush()
     try:
-        node = BusNode(args.channel, "plant", node_id=PLANT_NODE_ID)
+        node = BusNode(args.channel, "plant", node_id=PLANT_NODE_ID, connect_timeout_s=BUS_CONNECT_TIMEOUT_S)
     except BusConnectionError as exc:
         print(f"fswemu plant: {exc}", file=sys.stderr)
         return 3

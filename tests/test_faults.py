@@ -346,3 +346,8 @@ def test_a_run_time_overrun_in_lockstep_replays_bit_exact(tmp_path: Path) -> Non
     r = fswemu("replay", str(out / "run.mcap"), "--json", timeout=300)
     rep = json.loads(r.stdout)
     assert r.returncode == 0 and rep["bit_exact"], rep.get("first_divergence")
+
+
+def test_faults_only_a_case_that_does_not_exist_is_refused(tmp_path: Path) -> None:
+    r = fswemu("faults", "--only", "nosuch", "--out", str(tmp_path / "f"), timeout=60)
+    assert r.returncode == 2 and "--only nosuch: no such case (cases: drop, corrupt," in r.stderr

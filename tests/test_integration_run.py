@@ -317,3 +317,16 @@ def test_a_reader_that_stops_early_ends_the_command_quietly(lateral_run: Path) -
     err = proc.stderr.read()
     assert proc.wait(timeout=60) == 141  # 128 + SIGPIPE
     assert "Traceback" not in err and "BrokenPipe" not in err
+
+
+def test_a_dead_process_is_described_by_its_last_words_not_the_build_note(tmp_path: Path) -> None:
+    from typing import Any, cast
+
+    from tools.run import ACCEL_NOTE_PREFIX, Child
+
+    log = tmp_path / "plant.log"
+    log.write_text(f"{ACCEL_NOTE_PREFIX} (sim_plant/x.py changed since the build); `make` rebuilds them\n")
+    child = Child("plant", cast(Any, None), log)
+    assert child.stderr_tail() == ""  # nothing said: the runner says "exited with status N", no made-up reason
+    log.write_text(log.read_text() + "plant: injected plant_crash at 1.0 s\n")
+    assert child.stderr_tail() == "plant: injected plant_crash at 1.0 s"

@@ -173,13 +173,18 @@ def test_review_of_a_clean_run_and_its_limits(lateral_log: Path, tmp_path: Path)
     r = fswemu("review", str(lateral_log), "--limits", str(lim))
     assert r.returncode == 2 and "truth:u is a vector of 2: name an element (u.0, u.1, ...)" in r.stderr
     # any topic of the log; one limits file for every scenario (the example names robot and launch signals)
-    lim.write_text('[limits."/can/ACCEL_CMD:a_roll"]\nmax_abs = 0.001\n[limits."aircraft.p"]\nmax = 9\nafter_s = 99\n')
+    lim.write_text('[limits."/can/ACCEL_CMD:a_roll"]\nmax_abs = 0.001\n[limits."aircraft.p"]\nmax = 9\nafter_s = 99\n'
+                   '[limits."aircraft.r"]\nmax_abs = 0.001\nbefore_s = 0.5\n')
     rep = json.loads(fswemu("review", str(lateral_log), "--limits", str(lim), "--json").stdout)
-    roll, late = rep["limits"]
+    roll, late, early = rep["limits"]
     assert not roll["passed"] and roll["samples"] == 2000
-    assert late["checked"] is False and late["why_not"] == "no sample after after_s = 99 s"
+    assert late["checked"] is False and late["why_not"] == "no sample in its window (after_s = 99 s, before_s = - s)"
+    # before 0.5 s only the sensor noise moves the aircraft (the roll doublet starts at 1 s): the window keeps
+    # out the doublets, which take it far from rest (beta past 0.001 rad, the first limit above)
+    assert early["passed"] and early["samples"] == 50 and early["extreme"] < 0.001 < beta["extreme"]
+    # the example limits hold on a nominal run (each scenario's own signals; the others are not checked)
     r = fswemu("review", str(lateral_log), "--limits", str(REPO / "docs" / "review_limits.toml"), "--json")
-    assert r.returncode in (0, 1), r.stderr  # checked and judged, not refused
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr
     skipped = {x["signal"]: x["why_not"] for x in json.loads(r.stdout)["limits"] if x.get("checked") is False}
     assert skipped == {
         "robot.tip_deflection_mm": "the run has no robot model",

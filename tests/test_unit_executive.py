@@ -316,6 +316,28 @@ def test_injection_validation() -> None:
         Rig(injections=[Injection("overrun", "nobody", frozenset({1}), 1)])
 
 
+class Quiet(Task):
+    name = "attitude_ref"
+    outputs = (Output("ATT_REF"),)
+
+    def step(self, ctx: TaskContext) -> Sequence[Sequence[float] | None]:
+        return None if ctx.frame == 1 else ((0.1, 0.2, 0.3),)  # type: ignore[return-value]
+
+
+def test_a_task_returning_none_sends_nothing_that_frame() -> None:
+    rig = Rig(tasks={"attitude_ref": Quiet()})
+    pkts = []
+    for k in range(3):
+        rig.feed(k)
+        pkts.append(rig.run(k))
+    assert [names(p) for p in pkts] == [
+        ["ACCEL_CMD", "ATT_REF", "FRAME_DONE"],
+        ["ACCEL_CMD", "FRAME_DONE"],
+        ["ACCEL_CMD", "ATT_REF", "FRAME_DONE"],
+    ]
+    assert not [e for e in rig.link.events() if e["name"] == "task_exception"]
+
+
 class Flaky(Task):
     name = "attitude_ref"
     outputs = (Output("ATT_REF"),)

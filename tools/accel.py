@@ -1,7 +1,8 @@
 """``fswemu accel``: build, check or remove the compiled (mypyc) hot-path modules (bus/_accel.py).
 
 ``make run`` and ``make test`` call ``fswemu accel build --if-stale``; without a C compiler the
-build is skipped and everything runs as pure Python, the same results about 1.6x slower.
+build is skipped and everything runs as pure Python, the same results, a Monte Carlo case
+about 1.5-1.65x and a lockstep run 1.1-1.3x slower.
 """
 
 from __future__ import annotations
@@ -88,7 +89,8 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         description=(
             "The per-frame hot path (bus model, executive, plant integrator and models; the list is "
             "bus/_accel.py MODULES) can run compiled by mypyc: the same code and bit-identical results, "
-            "about 1.6x faster. The build goes to <venv>/fswemu-accel and is used only while every source "
+            "a Monte Carlo case about 1.5-1.65x faster, a lockstep run 1.1-1.3x. The build goes to "
+            "<venv>/fswemu-accel and is used only while every source "
             "of bus/, flight_sw/ and sim_plant/ is unchanged since it was made; FSWEMU_PURE=1 ignores it."
         ),
     )

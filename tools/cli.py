@@ -18,7 +18,7 @@ examples:
   fswemu run scenarios/lateral.toml --out runs/rt --mode realtime --duration 10
   fswemu run scenarios/lateral.toml --out runs/x --set lateral_law.max_age_ms=40
   fswemu hub /tmp/bus.sock & fswemu run scenarios/lateral.toml --out runs/y --channel /tmp/bus.sock
-  fswemu run scenarios/launch.toml --out runs/launch           VLS ascent, PA + PSG (~715 s simulated)
+  fswemu run scenarios/launch.toml --out runs/launch           VLS ascent, PA + PSG (~677 s simulated)
   fswemu mc scenarios/launch_mc.toml --runs 200 --out runs/mc  Monte Carlo, three guidance modes
   fswemu info runs/lat/run.mcap
   fswemu bench --json
@@ -591,12 +591,24 @@ def build_parser() -> argparse.ArgumentParser:
     bg.add_argument("--png", metavar="DIR", help="utilisation per slot and execution-time histograms")
     bg.set_defaults(fn=_cmd_budget)
 
-    i = sub.add_parser("info", help="topics, counts, duration and timing summary of a run.mcap")
+    i = sub.add_parser(
+        "info",
+        help="topics, counts, duration and timing summary of a run.mcap",
+        description="Topics and message counts, simulated duration, how the run ended (and its warnings), the "
+        "timing summary per task and minor frame, bus load and counters, of a run.mcap; a crashed (unfinished) "
+        "log too. Exit 2 when the file is not a fswemu run log.",
+    )
     i.add_argument("mcap", help="run.mcap (or a robot-table summary.json: prints its table)")
     i.add_argument("--json", action="store_true", help="machine-readable output")
     i.set_defaults(fn=_cmd_info)
 
-    s = sub.add_parser("salvage", help="rebuild a complete MCAP from a crashed (truncated) log")
+    s = sub.add_parser(
+        "salvage",
+        help="rebuild a complete MCAP from a crashed (truncated) log",
+        description="Copy every whole record of a crashed run's log (no footer, a chunk cut short) into a "
+        "complete, indexed MCAP that every reader opens; says how many messages it kept and what it dropped. "
+        "DST may be a symlink (written through); it is never SRC.",
+    )
     s.add_argument("src", help="damaged .mcap")
     s.add_argument("dst", help="repaired .mcap to write")
     s.set_defaults(fn=_cmd_salvage)

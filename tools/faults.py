@@ -439,6 +439,12 @@ def cmd_faults(a: argparse.Namespace) -> int:
     if a.doc and a.only:
         print("fswemu faults: --doc writes the whole catalogue's table; leave out --only", file=sys.stderr)
         return 2
+    known = {c.name for c in CASES} | {str(c.fault["kind"]) for c in CASES}
+    unknown = [n for n in a.only if n not in known]
+    if unknown:  # a typo must not pass a CI job on zero cases
+        names = ", ".join(c.name for c in CASES)
+        print(f"fswemu faults: --only {', '.join(unknown)}: no such case (cases: {names})", file=sys.stderr)
+        return 2
     results = run_catalogue(Path(a.out), a.only)
     if a.doc:
         Path(a.doc).write_text(render_doc(results))

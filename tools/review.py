@@ -21,8 +21,9 @@ LIMITS.toml::
     [limits."launch_vehicle.attitude_error_deg"]
     max = 2.0
 
-Keys: ``max``, ``min``, ``max_abs``, and ``after_s`` (checked from then on). docs/review_limits.toml is an
-example. Exit 0 when every limit holds (or none given), 1 when one is violated, 2 on bad input.
+Keys: ``max``, ``min``, ``max_abs``, and ``after_s`` / ``before_s`` (the window it is checked in).
+docs/review_limits.toml is an example. Exit 0 when every limit holds (or none given), 1 when one is violated,
+2 on bad input.
 """
 
 from __future__ import annotations
@@ -305,8 +306,8 @@ def load_limits(path: Path | None, signals: dict[str, Series], run: dict[str, An
         raise ReviewError(f'{path}: unknown table(s) {sorted(set(raw) - {"limits"})}; expected [limits."NAME"]')
     out = []
     for name, tab in raw.get("limits", {}).items():
-        if not isinstance(tab, dict) or not tab or set(tab) - {"max", "min", "max_abs", "after_s"}:
-            raise ReviewError(f'{path}: [limits."{name}"]: give max, min, max_abs (and after_s)')
+        if not isinstance(tab, dict) or not tab or set(tab) - {"max", "min", "max_abs", "after_s", "before_s"}:
+            raise ReviewError(f'{path}: [limits."{name}"]: give max, min, max_abs (and after_s, before_s)')
         for k, v in tab.items():
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
                 raise ReviewError(f'{path}: [limits."{name}"] {k} = {v!r} must be a number')
@@ -322,10 +323,12 @@ def load_limits(path: Path | None, signals: dict[str, Series], run: dict[str, An
         else:
             known = ", ".join(sorted(signals))
             raise ReviewError(f'{path}: [limits."{name}"]: no such signal in this run (signals: {known})')
-        sel = s.t >= float(tab.get("after_s", -math.inf))
+        # the window a limit holds in: from after_s, up to (not including) before_s
+        sel = (s.t >= float(tab.get("after_s", -math.inf))) & (s.t < float(tab.get("before_s", math.inf)))
         t, y = s.t[sel], s.y[sel]
         if not len(y):
-            out.append(_unchecked(name, tab, f"no sample after after_s = {tab.get('after_s')} s"))
+            window = f"after_s = {tab.get('after_s', '-')} s, before_s = {tab.get('before_s', '-')} s"
+            out.append(_unchecked(name, tab, f"no sample in its window ({window})"))
             continue
         bad = np.zeros(len(y), dtype=bool)
         if "max" in tab:

@@ -105,6 +105,9 @@ def _check_channel(channel: str, rates: tuple[int, int]) -> None:
         )
 
 
+ACCEL_NOTE_PREFIX = "fswemu: compiled modules not used"  # bus/_accel.py's note on a stale build
+
+
 class RunError(RuntimeError):
     pass
 
@@ -144,10 +147,13 @@ class Child:
         return f"exited with status {rc}"
 
     def stderr_tail(self, lines: int = 5) -> str:
+        """The process's last words: its stderr's last lines, without the start-up notes (which build ran)
+        that say nothing of why it ended."""
         try:
             text = self.log_path.read_text(errors="replace").strip().splitlines()
         except OSError:
             return ""
+        text = [ln for ln in text if not ln.startswith(ACCEL_NOTE_PREFIX)]
         return "\n".join(text[-lines:])
 
 
@@ -170,7 +176,7 @@ def _versions() -> dict[str, str]:
 
     # which build ran the hot path: the results are the same, the speed is not (bus/_accel.py)
     out = {"python": platform.python_version(), "hot_path": "mypyc" if _accel.active() else "python"}
-    for pkg in ("fswemu", "numpy", "python-can", "mcap", "pymavlink", "cantools", "zstandard", "msgspec"):
+    for pkg in ("fswemu", "numpy", "scipy", "python-can", "mcap", "pymavlink", "cantools", "zstandard", "msgspec"):
         try:
             out[pkg] = metadata.version(pkg)
         except metadata.PackageNotFoundError:

@@ -439,6 +439,8 @@ class Executive:
             ctx.work = 0
             try:
                 results = s.step(ctx)
+                if results is None:  # nothing at all this time (as a None for each output)
+                    results = ()
             except Exception as exc:  # a task bug must not take the executive down; it is logged and counted
                 results = ()
                 ctx.event(
