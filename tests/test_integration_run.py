@@ -152,6 +152,16 @@ def test_sigkill_of_the_flight_software_stops_everything_and_keeps_the_log(tmp_p
     assert rep["frames_compared"] == rep["recorded_frames"] > 300
 
 
+def test_the_termination_signal_is_not_swallowed_by_a_guard_for_ordinary_errors() -> None:
+    from tools.run import _Terminated
+
+    with pytest.raises(_Terminated):
+        try:
+            raise _Terminated("SIGTERM")  # as the handler does, wherever the runner is
+        except Exception:  # e.g. the logger's guard around decoding a ground station's packet
+            pass
+
+
 def test_sigterm_of_the_runner_closes_the_log_and_writes_the_summary(tmp_path: Path) -> None:
     # `timeout`, a CI job cancelled: the runner alone gets SIGTERM, and must end the run as on Ctrl-C
     out = tmp_path / "term"

@@ -52,8 +52,12 @@ CHILD_GRACE_S = 2.0
 HUB_START_TIMEOUT_S = 30.0
 
 
-class _Terminated(Exception):
-    """SIGTERM or SIGHUP reached the runner: the run stops as on Ctrl-C (the signal's name)."""
+class _Terminated(BaseException):
+    """SIGTERM or SIGHUP reached the runner: the run stops as on Ctrl-C (the signal's name).
+
+    A BaseException, as KeyboardInterrupt is: the handler raises it wherever the runner happens to be, and an
+    ``except Exception`` there (the logger's guard around decoding a MAVLink packet) must not swallow it, or the
+    run goes on with the signal ignored from then on (seen in CI: the runner still running 30 s later)."""
 
 
 def run_warnings(summary: dict[str, Any], bitrate: int) -> list[str]:
