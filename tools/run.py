@@ -513,20 +513,7 @@ class Runner:
                             bus_open = False
                             break
                         last_activity = time.monotonic()
-                        if pkt[0] == PKT_FRAMES:
-                            if started:
-                                logger.on_bus_frames(pkt)
-                            else:  # another client's, on the bus before this run: not the run's traffic
-                                self.pre_start_frames += PACKET_HEADER.unpack_from(pkt)[2]
-                        elif pkt[0] == PKT_NODE:
-                            info = unpack_json(pkt)
-                            logger.on_node_event(info)
-                            if info.get("event") == "joined":
-                                joined.add(str(info.get("name")))
-                        elif pkt[0] == PKT_CONTROL:
-                            note = unpack_json(pkt)
-                            if note.get("op") == "fault":
-                                logger.on_fault_notice(note)
+                        self._on_monitor_packet(pkt, logger, joined, started)
                 elif kind == "accept":
                     try:
                         conn, _ = listener.accept()
@@ -622,19 +609,31 @@ class Runner:
             pkt = monitor.recv_packet()
             if not pkt:
                 raise RunError("the bus hub closed the connection at the start")
-            if pkt[0] == PKT_FRAMES:
+            note = self._on_monitor_packet(pkt, logger, joined, started=False)
+            if note is not None and note.get("id") == "start":
+                return
+
+    def _on_monitor_packet(
+        self, pkt: bytes, logger: RunLogger, joined: set[str], started: bool
+    ) -> dict[str, Any] | None:
+        """One packet from the hub to the runner's monitor: logged (frames once the run has started; before,
+        another client's, counted), and a CONTROL packet returned (a fault's notice is logged too)."""
+        if pkt[0] == PKT_FRAMES:
+            if started:
+                logger.on_bus_frames(pkt)
+            else:  # another client's, on the bus before this run: not the run's traffic
                 self.pre_start_frames += PACKET_HEADER.unpack_from(pkt)[2]
-            elif pkt[0] == PKT_NODE:
-                info = unpack_json(pkt)
-                logger.on_node_event(info)
-                if info.get("event") == "joined":
-                    joined.add(str(info.get("name")))
-            elif pkt[0] == PKT_CONTROL:
-                note = unpack_json(pkt)
-                if note.get("id") == "start":
-                    return
-                if note.get("op") == "fault":
-                    logger.on_fault_notice(note)
+        elif pkt[0] == PKT_NODE:
+            info = unpack_json(pkt)
+            logger.on_node_event(info)
+            if info.get("event") == "joined":
+                joined.add(str(info.get("name")))
+        elif pkt[0] == PKT_CONTROL:
+            note = unpack_json(pkt)
+            if note.get("op") == "fault":
+                logger.on_fault_notice(note)
+            return note
+        return None
 
     def _arm_bus_faults(self, monitor: BusNode) -> None:
         """The scenario's bus faults go to the hub before the start: it applies them at their sim times."""
