@@ -8,7 +8,7 @@ import random
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import linprog
 
@@ -61,6 +61,7 @@ def grid_torque_ratios(
 @given(
     r=st.floats(0.01, 2.0), phi=st.floats(-math.pi, math.pi), length=st.floats(0.1, 3.0), elbow=st.sampled_from([1, -1])
 )
+@example(r=2.0, phi=2.75, length=1.78125, elbow=1)  # |p| = 2L by hypot, an ulp more by sqrt(x^2 + y^2): CI found it
 def test_forward_inverse_round_trip(r: float, phi: float, length: float, elbow: int) -> None:
     x, y = r * length * math.cos(phi), r * length * math.sin(phi)
     if math.hypot(x, y) > 2 * length:  # r = 2 can round just outside the reach

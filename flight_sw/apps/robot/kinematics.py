@@ -71,7 +71,8 @@ def inverse(x: float, y: float, L: float, elbow: int = 1) -> Vec2:
     if L <= 0:
         raise ValueError(f"link length L = {L}: must be positive")
     r2 = x * x + y * y
-    r = math.sqrt(r2)
+    # hypot, not sqrt(r2): a point at exactly 2L (the arm straight) must not fall an ulp outside the reach
+    r = math.hypot(x, y)
     reach = 2.0 * L
     if not r <= reach or r < _MIN_RADIUS_REL * L:  # `not <=` also rejects NaN
         raise ValueError(
