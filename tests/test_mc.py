@@ -320,6 +320,23 @@ def _kill_left_behind(pids: list[int]) -> None:
         if alive(w):
             os.kill(w, signal.SIGKILL)
 
+def _campaign_under_way(tmp_path: Path) -> tuple[subprocess.Popen[str], Path, list[int]]:
+    """A 20-run campaign on two local workers, started as a user would, once a row is written and both workers
+    are up: (the main process, its cases.partial.csv, the workers' pids)."""
+    from conftest import start_fswemu, stop, wait_for
+
+    partial = tmp_path / "o" / "cases.partial.csv"
+    args = ("--runs", "20", "--guidance", "pa", "--workers", "2", "--out", str(partial.parent))
+    proc = start_fswemu("mc", str(MC), *args)
+    try:
+        wait_for(lambda: partial.exists() and len(partial.read_text().splitlines()) >= 2, 120, "a finished row")
+        workers = wait_for(lambda: _children(proc.pid) if len(_children(proc.pid)) >= 2 else None, 30, "2 workers")
+    except BaseException:
+        stop(proc)
+        raise
+    return proc, partial, list(workers)
+
+
 
 @pytest.mark.parametrize(("signame", "code"), [("SIGTERM", 143), ("SIGHUP", 129)])
 def test_sigterm_stops_the_campaign_and_ends_its_workers(tmp_path: Path, signame: str, code: int) -> None:
@@ -328,15 +345,10 @@ def test_sigterm_stops_the_campaign_and_ends_its_workers(tmp_path: Path, signame
     import signal
     import time
 
-    from conftest import alive, start_fswemu, stop, wait_for
+    from conftest import alive, stop, wait_for
 
-    out = tmp_path / "o"
-    partial = out / "cases.partial.csv"
-    proc = start_fswemu("mc", str(MC), "--runs", "20", "--guidance", "pa", "--workers", "2", "--out", str(out))
-    workers: list[int] = []
+    proc, partial, workers = _campaign_under_way(tmp_path)
     try:
-        wait_for(lambda: partial.exists() and len(partial.read_text().splitlines()) >= 2, 120, "a finished row")
-        workers += wait_for(lambda: _children(proc.pid) if len(_children(proc.pid)) >= 2 else None, 30, "2 workers")
         os.kill(proc.pid, getattr(signal, signame))  # the main process only
         t0 = time.monotonic()
         _, err = proc.communicate(timeout=30)
@@ -359,15 +371,10 @@ def test_ctrl_c_with_local_workers_stops_at_once(tmp_path: Path) -> None:
     import signal
     import time
 
-    from conftest import alive, start_fswemu, stop, wait_for
+    from conftest import alive, stop
 
-    out = tmp_path / "o"
-    partial = out / "cases.partial.csv"
-    proc = start_fswemu("mc", str(MC), "--runs", "20", "--guidance", "pa", "--workers", "2", "--out", str(out))
-    workers: list[int] = []
+    proc, partial, workers = _campaign_under_way(tmp_path)
     try:
-        wait_for(lambda: partial.exists() and len(partial.read_text().splitlines()) >= 2, 120, "a finished row")
-        workers += wait_for(lambda: _children(proc.pid) if len(_children(proc.pid)) >= 2 else None, 30, "2 workers")
         n_at_stop = len(partial.read_text().splitlines())
         os.killpg(proc.pid, signal.SIGINT)
         t0 = time.monotonic()
