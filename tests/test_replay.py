@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 from conftest import LATERAL, REPO, fswemu, load_json
@@ -23,7 +24,7 @@ def lateral_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return _run(tmp_path_factory.mktemp("lat"), LATERAL)
 
 
-def _replay(mcap: Path, *args: str) -> tuple[int, dict[str, object]]:
+def _replay(mcap: Path, *args: str) -> tuple[int, dict[str, Any]]:
     r = fswemu("replay", str(mcap), "--json", *args, timeout=300)
     assert r.returncode in (0, 1), r.stderr
     return r.returncode, json.loads(r.stdout)
@@ -425,3 +426,190 @@ def test_lockstep_frames_pair_by_queue_time_then_in_order() -> None:
     # divergence each), not as one missing and one extra frame each
     pairs, dropped = _pair_by_queue_time(recorded, [(k, tq + 1, 0x200, 0, b"") for k, tq in enumerate((0, 10, 40))], [])
     assert dropped == 0 and [(a.tq_ns, b[1]) for a, b in pairs if a and b] == [(0, 1), (10, 11), (40, 41)]
+
+
+@pytest.fixture(scope="module")
+def realtime_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return _run(tmp_path_factory.mktemp("rt"), LATERAL, "--mode", "realtime", "--duration", "3")
+
+
+def test_replay_out_into_the_runs_own_directory_is_refused(lateral_log: Path, tmp_path: Path) -> None:
+    import shutil
+
+    run = tmp_path / "copy"
+    shutil.copytree(lateral_log.parent, run)
+    before = (run / "run.mcap").read_bytes()
+    for out in (run, tmp_path / "link"):
+        if out.name == "link":
+            out.symlink_to(run)  # the same directory by another name
+        r = fswemu("replay", str(run / "run.mcap"), "--out", str(out))
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1 and "is the log being replayed" in r.stderr
+        assert (run / "run.mcap").read_bytes() == before  # the recording is untouched
+        assert not (run / "replay.json").exists()
+    (tmp_path / "file").write_text("x")
+    r = fswemu("replay", str(lateral_log), "--out", str(tmp_path / "file"))
+    assert r.returncode == 2 and "is a file, not a directory" in r.stderr
+
+
+def test_replay_out_may_replace_a_replays_log_but_not_another_recording(lateral_log: Path, tmp_path: Path) -> None:
+    import shutil
+
+    other = tmp_path / "other"
+    shutil.copytree(lateral_log.parent, other)
+    before = (other / "run.mcap").read_bytes()
+    r = fswemu("replay", str(lateral_log), "--out", str(other))
+    assert r.returncode == 2 and "is a recorded run, not a replay's log" in r.stderr, r.stderr
+    assert (other / "run.mcap").read_bytes() == before
+    for _ in range(2):  # the second replay into the same directory replaces the first's log
+        r = fswemu("replay", str(lateral_log), "--out", str(tmp_path / "rp"))
+        assert r.returncode == 0, r.stderr
+
+
+def test_realtime_inputs_are_fed_up_to_each_frames_last_seq_and_by_sender() -> None:
+    from bus.wire import iter_frames
+    from tools.replay import Frame, _packets
+
+    def fr(seq: int, sender: str = "plant", message: str = "AIR_RATES") -> Frame:
+        return Frame(seq * 10, seq * 10, seq, 0x100, 0, bytes(8), sender, message)
+
+    # one tick's frames, then a babbling node's burst right behind them, then (its SYNC lost) the next tick's
+    frames = [fr(0, message="SYNC"), fr(1), fr(2), fr(3, "15", ""), fr(4, "15", ""), fr(5), fr(6)]
+    ids = {"plant": 2, "fsw": 1, "hub": 0}
+    got = [[(f.seq, f.sender) for f in iter_frames(p)] for p in _packets(frames, ids)]
+    # a packet per sender, each frame with the sender the hub stamped (the babbler's is 15, not the plant's)
+    assert got == [[(0, 2), (1, 2), (2, 2)], [(3, 15), (4, 15)], [(5, 2), (6, 2)]]
+    # realtime: a minor frame took in the frames up to seq 1, the next up to 5: packets end exactly there
+    cut = [[f.seq for f in iter_frames(p)] for p in _packets(frames, ids, [1, 5])]
+    assert cut == [[0, 1], [2], [3, 4], [5], [6]]
+
+
+@pytest.mark.parametrize(
+    "fault",
+    [
+        'kind="babble", at_s=1.0, duration_s=0.05',
+        'kind="corrupt", at_s=1.0, duration_s=0.1, message="AIR_DATA"',
+        'kind="delay", at_s=1.0, duration_s=0.1, message="AIR_RATES", delay_ms=30',
+        'kind="sync_lost", at_s=1.0, duration_s=0.05',
+        'kind="bus_off", at_s=1.0, duration_s=0.3, node="fsw"',
+    ],
+    ids=["babble", "corrupt", "delay", "sync_lost", "bus_off"],
+)
+def test_a_realtime_run_with_a_bus_or_sync_fault_replays_bit_exact(tmp_path: Path, fault: str) -> None:
+    # Whether a packet rebuilt from the log straddles a minor frame's last_seq depends on this host's timing;
+    # the unit test above pins the packet boundaries, this one the whole path on real fault runs.
+    mcap = _run(tmp_path, LATERAL, "--mode", "realtime", "--duration", "3", "--set", f"inject=[{{{fault}}}]")
+    rc, rep = _replay(mcap)
+    assert rc == 0 and rep["bit_exact"], rep["first_divergence"]
+    # bus_off: what the flight software sent while its controller was off is set aside, not a divergence
+    assert (rep["replayed_while_bus_off"] > 0) == fault.startswith('kind="bus_off"')
+
+
+def test_a_replay_log_keeps_the_recorded_ground_commands(
+    lateral_log: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # A ground command as a GCS session leaves it in the log (/fsw/uplink and the event the link logged):
+    # the roll limit cut to 0.05 from frame 150. The replay's own log must hold both, so that it replays
+    # bit-exact (the command re-applied) and a review of it still shows the command.
+    from tools import replay as rp
+    from tools.runlog.reader import iter_messages
+
+    frame = 150
+    change: dict[str, Any] = {"t_ns": frame * 10_000_000, "frame": frame, "action": "param_set", "name": "LAT_LIM_ROLL",
+              "old": 3.0, "new": 0.05}  # fmt: skip
+    text = f"LAT_LIM_ROLL: 3 -> 0.05 (ground), in force from frame {frame}"
+    real = rp._load_recorded
+
+    def with_uplink(path: Path, sets: list[str]) -> rp.Recorded:
+        rec = real(path, sets)
+        rec.uplink = [change]
+        rec.uplink_events = [(change["t_ns"], 2, "param_set", text, "mavlink")]
+        return rec
+
+    monkeypatch.setattr(rp, "_load_recorded", with_uplink)
+    out = tmp_path / "rp"
+    # the recording itself flew without the change: its replay with it differs, from the frame it took hold
+    assert rp.main_replay(str(lateral_log), [], str(out), True) == 1
+    assert json.loads(capsys.readouterr().out)["first_divergence"]["tick"] >= frame
+    log = out / "run.mcap"
+    assert [json.loads(d) for _t, _l, d in iter_messages(log, ["/fsw/uplink"])] == [change]
+    events = [json.loads(d) for _t, _l, d in iter_messages(log, ["/fsw/events"])]
+    (ev,) = [e for e in events if e["name"] == "param_set"]
+    assert ev["message"] == text and ev["file"] == "mavlink"
+    assert ev["timestamp"] == {"sec": 1, "nsec": 500_000_000}
+    # the replay's log replayed (a fresh process: no patch) re-applies the change and matches itself
+    rc, rep = _replay(log)
+    assert rc == 0 and rep["bit_exact"], rep["first_divergence"]
+
+
+def test_a_realtime_log_whose_frame_records_end_first_replays_up_to_them(realtime_log: Path, tmp_path: Path) -> None:
+    from tools import replay as rp
+
+    # A crash cuts the telemetry (/fsw/frame) and the bus records (/can/frames) at different points: the
+    # frames the log holds beyond the last minor-frame record were never run by the replay, and are no
+    # divergence. As the log would be read had it ended there (no summary):
+    rec = rp.load_recorded(realtime_log)
+    rec.frames = [f for f in rec.frames if f[0] <= 90]
+    rec.complete = False
+    sent, _ = rp.replay(rec)
+    rep = rp.compare(rec, sent)
+    assert rep["bit_exact"], rep["first_divergence"]
+    assert rep["frames_compared"] == rep["recorded_frames"] and 270 <= rep["recorded_frames"] < 300
+    assert "the log ends mid-run: compared up to its last recorded minor frame" in rp._text(rep, "x")
+    # and on the file, cut as a crash leaves it (and salvaged)
+    data = realtime_log.read_bytes()
+    for frac in (3, 5, 7):
+        cut = tmp_path / f"cut{frac}.mcap"
+        cut.write_bytes(data[: len(data) * frac // 10])
+        fixed = tmp_path / f"salvaged{frac}.mcap"
+        assert fswemu("salvage", str(cut), str(fixed)).returncode == 0
+        for log in (cut, fixed):
+            rc, rep = _replay(log)
+            assert rc == 0 and rep["log_complete"] is False, (log.name, rep["first_divergence"])
+
+
+def test_what_a_replay_cannot_change_is_refused_by_key(lateral_log: Path, realtime_log: Path) -> None:
+    # what the plant or the hub did is in the recorded frames: a --set of it was accepted, changed nothing,
+    # and the replay reported "bit-exact"
+    for key, why in (
+        ('inject=[{kind="drop", at_s=1, duration_s=0.2, message="AIR_RATES"}]', "a drop fault is the hub's"),
+        ('inject=[{kind="stale", at_s=1, duration_s=0.2, message="AIR_RATES"}]', "a stale fault is the plant's"),
+        ("aircraft.noise=false", "[aircraft] is the plant model's"),
+        ("robot.tip_noise_m=0", "[robot] tip_noise_m is the plant model's"),
+        ("bus.bitrate=500000", "[bus] bitrate is the recording's"),
+        ("bus.data_bitrate=4000000", "[bus] data_bitrate is the recording's"),
+        ("mc.runs=3", "[mc] is the Monte Carlo campaign's"),
+    ):
+        r = fswemu("replay", str(lateral_log), "--set", key)
+        err = r.stderr.strip()
+        assert r.returncode == 2 and why in err and "cannot change" in err, (key, err)
+        assert len(err.splitlines()) == 1 and "Traceback" not in err
+    # realtime: the recorded execution times hold the run's overruns; one more is not honoured
+    r = fswemu("replay", str(realtime_log), "--set", 'inject=[{kind="overrun", task="lateral_law", frames=[100]}]')
+    assert r.returncode == 2 and "an overrun cannot change in a realtime replay" in r.stderr
+    # what a replay does honour still works: a lockstep overrun moves the outputs, a task's key is taken
+    overrun = 'inject=[{kind="overrun", task="lateral_law", frames=[100], extra_us=3000}]'
+    rc, rep = _replay(lateral_log, "--set", overrun)
+    first = rep["first_divergence"]
+    assert rc == 1 and isinstance(first, dict) and first["tick"] == 100
+    rc, rep = _replay(lateral_log, "--set", "robot.omega_hz=3")  # the robot task's key (lateral flies no robot)
+    assert rc == 0
+
+
+def test_a_replay_log_keeps_each_frames_sender(tmp_path: Path) -> None:
+    mcap = _run(tmp_path, LATERAL, "--duration", "2", "--set", 'inject=[{kind="babble", at_s=1.0, duration_s=0.05}]')
+    out = tmp_path / "rp"
+    r = fswemu("replay", str(mcap), "--out", str(out))
+    assert r.returncode == 0, r.stdout + r.stderr
+    from collections import Counter
+
+    from tools.runlog.reader import iter_messages
+
+    def senders(log: Path) -> Counter[tuple[str, str]]:
+        frames = (json.loads(d) for _t, _l, d in iter_messages(log, ["/can/frames"]))
+        return Counter((f["sender"], f["message"]) for f in frames if f["sender"] != "fsw")
+
+    rec, rep = senders(mcap), senders(out / "run.mcap")
+    assert rec[("15", "")] == 370 and rep == rec  # the babbler's frames stay its own (node 15), not the plant's
+    rc, rp_ = _replay(out / "run.mcap")
+    assert rc == 0, rp_["first_divergence"]

@@ -3,11 +3,11 @@
 The flight software's only inputs are bus frames and its configuration (flight_sw/executive/task.py), and a
 run.mcap holds both: every frame on the bus as the hub stamped it (/can/frames: delivery time, queue time,
 sequence number, sender, bytes), the resolved scenario, the schedule and the catalogue (attachments). Replay
-rebuilds the packets the flight software received (the plant's frames, in sequence order, one packet per run
-of consecutive sequence numbers, as the hub forwarded them), feeds them to the same executive behind the same
-lockstep barrier the process uses, and compares what it sends with what the recorded flight software sent:
-message by message, each frame with the recorded one of the same queue time (what is left, and realtime runs,
-in order), every byte and the queue time. No plant, no hub.
+rebuilds the packets the flight software received (the plant's frames and any other node's, in sequence order,
+one packet per run of consecutive sequence numbers from one sender, as the hub forwarded them), feeds them to
+the same executive behind the same lockstep barrier the process uses, and compares what it sends with what the
+recorded flight software sent: message by message, each frame with the recorded one of the same queue time
+(what is left, and realtime runs, in order), every byte and the queue time. No plant, no hub.
 
 ``--set KEY=VALUE`` changes the configuration (other gains, guidance mode, shaper): a what-if on the same
 inputs, and the report says where the outputs first differ. A salvaged crash log replays up to its end
@@ -24,6 +24,8 @@ from __future__ import annotations
 import copy
 import gc
 import json
+import os
+import re
 import sys
 import tempfile
 from collections.abc import Sequence
@@ -34,6 +36,7 @@ from typing import Any
 import msgspec
 
 from bus.catalogue import Catalogue
+from bus.faults import HANDSHAKE_MESSAGES
 from bus.schema import ConfigError
 from bus.telemetry import REC_HELLO, RecordReader, TelemetryLink, pack_json
 from bus.wire import (
@@ -42,6 +45,7 @@ from bus.wire import (
     FLAG_EXTENDED,
     FLAG_FD,
     FRAME_HEADER,
+    FSW_NODE_ID,
     PACKET_HEADER,
     PKT_FRAMES,
     PLANT_NODE_ID,
@@ -56,6 +60,9 @@ from tools.flightfiles import (
     touched_sections,
 )
 from tools.runlog.reader import iter_topic_data, log_error_text, read_attachments, read_summary
+
+# the nodes whose ids a run asks for (bus.wire); any other sender's id comes from its node_joined event
+_KNOWN_NODE_IDS = {"hub": 0, "fsw": FSW_NODE_ID, "plant": PLANT_NODE_ID}
 
 
 class ReplayError(ValueError):
@@ -93,6 +100,11 @@ class Recorded:
     files_from_disk: set[str] = field(default_factory=set)
     # the recorded run ended on a failure (a process died): its flight software stopped before the end
     failed: bool = False
+    # each sender's node id (/can/frames names them): a rebuilt packet keeps the sender the hub stamped
+    node_ids: dict[str, int] = field(default_factory=lambda: dict(_KNOWN_NODE_IDS))
+    # the events the flight software logged for the ground commands of ``uplink``, in time order:
+    # (t_ns, level, name, text, task)
+    uplink_events: list[tuple[int, int, str, str, str]] = field(default_factory=list)
     # when the flight software's CAN controller was bus-off (its events): what it sent then never reached
     # the bus, so the log cannot hold it
     bus_off: list[tuple[int, int]] = field(default_factory=list)
@@ -112,6 +124,73 @@ def _flags(m: dict[str, Any]) -> int:
 
 # sections whose keys a replay cannot honour: the recording fixed them (what the plant did, for how long)
 REPLAY_FIXED = frozenset({"scenario", "run", "plant"})
+# [bus] keys that cannot change a replay: the frames were timed on the recorded wire and the catalogue is the
+# log's attachment (periods_ms and offsets_ms stay: they change the flight software's catalogue, as in a run)
+REPLAY_FIXED_BUS = frozenset({"dbc", "bitrate", "data_bitrate"})
+_JOINED = re.compile(r"'(.*)' \(node (\d+)\) joined")
+# the events the flight software logs for a ground command it applies (flight_sw/mavlink/link.py), by action;
+# a replay re-applies the command without the link, so it logs the recorded ones
+_UPLINK_EVENTS = {"param_set": "param_set", "hold": "ground_hold", "resume": "ground_resume", "abort": "ground_abort"}
+
+
+def _fixed_key(key: str) -> str | None:
+    """Why ``--set key`` cannot change a replay (None: it can)."""
+    from flight_sw.apps.registry import task_sections
+    from sim_plant.process import model_sections
+
+    parts = key.split(".")
+    section = parts[0]
+    sub = parts[1] if len(parts) > 1 else ""
+    if section in REPLAY_FIXED:
+        return f"[{section}] (duration, mode, seed, the plant) is the recording's and cannot change"
+    if section == "mc":
+        return "[mc] is the Monte Carlo campaign's (fswemu mc), not the flight software's, and cannot change"
+    if section == "bus" and sub in REPLAY_FIXED_BUS:
+        return (
+            f"[bus] {sub} is the recording's and cannot change: the replay feeds the recorded frames as the hub "
+            "timed them, with the catalogue the run flew"
+        )
+    tasks = task_sections()
+    # a section both a model and a task read ([robot]): only the task's keys change the flight software
+    if section in model_sections() and (section not in tasks or sub not in tasks[section]):
+        what = f"[{section}] {sub}" if section in tasks else f"[{section}]"
+        return (
+            f"{what} is the plant model's: the replay feeds the recorded sensor frames, so what the plant did is "
+            "the recording's and cannot change"
+        )
+    return None
+
+
+def _check_inject(before: list[Any], after: list[Any], realtime: bool) -> None:
+    """A --set inject can add or change only what the replayed flight software does itself: its overruns
+    (lockstep). A bus or plant fault is in the recorded frames; a realtime run's overruns are in its recorded
+    execution times and in the frames each minor frame consumed."""
+    from bus.faults import OWNER
+
+    def fixed(f: Any) -> bool:
+        kind = f.get("kind") if isinstance(f, dict) else None
+        # an unknown kind is not judged here: building the flight software refuses it by name
+        return isinstance(kind, str) and kind in OWNER and (OWNER[kind] != "fsw" or realtime)
+
+    was = [f for f in before if fixed(f)]
+    now = [f for f in after if fixed(f)]
+    if was == now:
+        return
+    # the first fault added (or changed), else the first one taken away; else the same faults reordered
+    hit = next((f for f in now if f not in was), None) or next((f for f in was if f not in now), None)
+    hit = hit if hit is not None else (now or was)[0]
+    kind = hit["kind"]
+    if OWNER[kind] == "fsw":
+        why = (
+            "an overrun cannot change in a realtime replay: the recorded execution times hold the run's overruns, "
+            "and which input frames each minor frame had is the recording's"
+        )
+    else:
+        why = (
+            f"a {kind} fault is the {OWNER[kind]}'s: the replay feeds the recorded frames, so what the {OWNER[kind]} "
+            "did is the recording's and cannot change (a lockstep replay takes overrun faults)"
+        )
+    raise ReplayError(f"--set inject: {why}")
 
 
 def load_recorded(path: Path, sets: Sequence[str] = ()) -> Recorded:
@@ -134,18 +213,22 @@ def _load_recorded(path: Path, sets: Sequence[str]) -> Recorded:
     if sets:
         from tools.scenario import apply_set
 
+        realtime = resolved["run"]["mode"] == "realtime"
+        before = copy.deepcopy(resolved.get("inject", []))
         for s in sets:
-            section = s.split("=", 1)[0].strip().split(".")[0]
-            if section in REPLAY_FIXED:
+            key = s.split("=", 1)[0].strip()
+            why = _fixed_key(key)
+            if why is not None:
                 raise ReplayError(
-                    f"--set {s.split('=', 1)[0].strip()}: a replay flies the recorded run's inputs; [{section}] "
-                    "(duration, mode, seed, the plant) is the recording's and cannot change (--set a flight-"
-                    "software key: lateral_law.design, executive.lateness_policy, ...)"
+                    f"--set {key}: a replay flies the recorded run's inputs; {why} (--set a flight-software key: "
+                    "lateral_law.design, executive.lateness_policy, ...)"
                 )
             try:
                 apply_set(resolved, s)
             except ConfigError as exc:
                 raise ReplayError(str(exc)) from None
+        after = resolved.get("inject", [])
+        _check_inject(before, after if isinstance(after, list) else [], realtime)
     cat = recorded_catalogue(resolved, atts, path)
     # A run that ended wrote its summary; a crashed (or salvaged) log did not, and ends mid-run.
     rec = Recorded(
@@ -171,16 +254,31 @@ def _load_recorded(path: Path, sets: Sequence[str]) -> Recorded:
     rec.uplink = sorted(
         (json.loads(data) for _topic, _t, data in iter_topic_data(path, ["/fsw/uplink"])), key=lambda u: u["frame"]
     )
+    applied = {r.get("action") for r in rec.uplink}
+    logged = {_UPLINK_EVENTS[a] for a in applied if a in _UPLINK_EVENTS}
+    if rec.realtime and "fault_armed" in applied:
+        logged.add("fault_armed")  # lockstep re-arms the overrun, and the executive logs it again
     start: int | None = None
     for _topic, t, data in iter_topic_data(path, ["/fsw/events"]):
-        name = json.loads(data).get("name")
+        ev = json.loads(data)
+        name = ev.get("name")
         if name == "bus_off" and start is None:
             start = t
         elif name == "bus_restarted" and start is not None:
             rec.bus_off.append((start, t))
             start = None
+        elif name in logged:
+            task = str(ev.get("file", ""))
+            rec.uplink_events.append(
+                (t, int(ev.get("level", 2)), name, str(ev.get("message", "")), "" if task == "fsw" else task)
+            )
     if start is not None:
         rec.bus_off.append((start, 1 << 62))
+    for _topic, _t, data in iter_topic_data(path, ["/run/events"]):
+        ev = json.loads(data)
+        hit = _JOINED.search(str(ev.get("message", ""))) if ev.get("name") == "node_joined" else None
+        if hit:
+            rec.node_ids[hit.group(1)] = int(hit.group(2))
     if rec.realtime:
         # Which input frames each minor frame consumed (last_seq) and how long each activation took on this
         # host (which moved the executive's clock): what makes a realtime run replayable.
@@ -205,24 +303,47 @@ def _load_recorded(path: Path, sets: Sequence[str]) -> Recorded:
     return rec
 
 
-def _packets(frames: list[Frame]) -> list[bytes]:
-    """The plant's packets as the hub forwarded them: from each SYNC, its run of consecutive sequence numbers."""
+def _node_id(node_ids: dict[str, int], sender: str) -> int:
+    nid = node_ids.get(sender)
+    if nid is None:
+        # a node the logger never saw join is logged by its id; a name it cannot place is the plant's
+        nid = int(sender) if sender.isascii() and sender.isdigit() and int(sender) < 256 else PLANT_NODE_ID
+    return nid
+
+
+def _packets(frames: list[Frame], node_ids: dict[str, int], cuts: Sequence[int] = ()) -> list[bytes]:
+    """The input packets as the hub forwarded them: from each SYNC, its run of consecutive sequence numbers
+    from one sender (a babbling node's burst, a delayed frame's release, are packets of their own).
+
+    ``cuts``: sequence numbers a packet must end at (a realtime minor frame consumed the frames up to one:
+    one that a lost SYNC or a fault left in the middle of a run is where the frame saw it end)."""
     out: list[bytes] = []
     run: list[Frame] = []
+    run_node = -1
+    ends = sorted(set(cuts))
+    ci = 0
 
     def flush() -> None:
-        parts = [PACKET_HEADER.pack(PKT_FRAMES, PLANT_NODE_ID, len(run))]
+        parts = [PACKET_HEADER.pack(PKT_FRAMES, run_node, len(run))]
         for f in run:
             parts.append(
-                FRAME_HEADER.pack(f.t_ns, f.tq_ns, f.seq, f.can_id, f.flags, len(f.data), PLANT_NODE_ID, 0) + f.data
+                FRAME_HEADER.pack(f.t_ns, f.tq_ns, f.seq, f.can_id, f.flags, len(f.data), run_node, 0) + f.data
             )
         out.append(b"".join(parts))
 
     for f in frames:
+        node = _node_id(node_ids, f.sender)
+        while ci < len(ends) and run and ends[ci] < run[-1].seq:
+            ci += 1
+        cut = bool(run) and ci < len(ends) and run[-1].seq <= ends[ci] < f.seq
         # the plant sends one packet a tick, SYNC first
-        if run and (f.seq != run[-1].seq + 1 or f.message == "SYNC" or len(run) >= 255):
+        if run and (
+            cut or f.seq != run[-1].seq + 1 or node != run_node or f.message == "SYNC" or len(run) >= 255
+        ):
             flush()
             run = []
+        if not run:
+            run_node = node
         run.append(f)
     if run:
         flush()
@@ -258,7 +379,7 @@ class _BusLog:
 
     def plant(self, pkt: bytes) -> None:
         copy_ = bytearray(pkt)
-        self.seq = max(self.seq, self.bus.stamp(copy_, len(copy_), PLANT_NODE_ID, self.seq))
+        self.seq = max(self.seq, self.bus.stamp(copy_, len(copy_), pkt[1], self.seq))
         self.logger.on_bus_frames(pkt)
 
     def fsw(self, frames: list[tuple[int, int, int, bytes]]) -> None:
@@ -276,12 +397,13 @@ class _UplinkReplay:
     before the frame it was in force from, an abort at its frame boundary (hold, resume and faults change
     nothing a replay sees: simulation time stood still, and faults come in through the recorded frames)."""
 
-    def __init__(self, ex: Any, records: list[dict[str, Any]]) -> None:
+    def __init__(self, ex: Any, rec: Recorded) -> None:
         from flight_sw.mavlink.params import ParamTable
 
         self.ex = ex
         self.params = ParamTable.collect(ex)
-        self.todo = list(records)
+        self.todo = list(rec.uplink)
+        self.events = list(rec.uplink_events)
 
     def __call__(self, _k: int) -> None:
         from flight_sw.mavlink.params import ParamError
@@ -300,8 +422,26 @@ class _UplinkReplay:
                 ex.request_stop(str(r.get("text", "ended by the ground")))
             elif r.get("action") == "fault_armed" and ex.config.mode != "realtime":
                 # a run-time overrun, with the frames it was armed for (a realtime recording's execution
-                # times already hold it)
+                # times already hold it); the executive logs it again, record and event
                 ex.control({"op": "inject", "fault": r["fault"]})
+                continue
+            self._log(r)
+
+    def _log(self, r: dict[str, Any]) -> None:
+        """The command's record and the flight software's events for it into the replay's telemetry, as the
+        link put them (the replay's log is a recording of the same run: replayed, it applies them again)."""
+        from bus.telemetry import REC_UPLINK
+
+        ex = self.ex
+        t = int(r["t_ns"])
+        ex.telemetry.put(pack_json(REC_UPLINK, t, {k: v for k, v in r.items() if k != "t_ns"}))
+        action = str(r.get("action"))
+        name = "fault_armed" if action == "fault_armed" else _UPLINK_EVENTS.get(action)
+        for i, (te, level, ename, text, task) in enumerate(self.events):
+            if te == t and ename == name:
+                del self.events[i]
+                ex.event(level, ename, text, t_ns=t, task=task)
+                break
 
 
 def replay(
@@ -363,7 +503,7 @@ def replay(
     )
     holder.append(ex)
     if apply_uplink and rec.uplink:
-        ex.post_frame = _UplinkReplay(ex, rec.uplink)  # no socket: the replay's only ground is the log
+        ex.post_frame = _UplinkReplay(ex, rec)  # no socket: the replay's only ground is the log
     if logger is not None:
         hello = as_recorded(fsw.hello(ex.task_names, rec.resolved["run"]["mode"]), renames)  # not the temp copies
         tel.put(pack_json(REC_HELLO, 0, {**hello, "replay": True}))
@@ -406,7 +546,7 @@ def _run_recorded(rec: Recorded, ex: Any, fsw: Any, bus: _BusLog | None) -> None
             rec.catalogue, "PLANT", fsw.schedule.minor_period_ns, fsw.schedule.hyperperiod, fsw.consumed_messages
         ),
     )
-    for pkt in _packets(rec.plant):
+    for pkt in _packets(rec.plant, rec.node_ids):
         if bus is not None:
             bus.plant(pkt)
         barrier.feed(pkt)
@@ -417,9 +557,10 @@ def _run_recorded(rec: Recorded, ex: Any, fsw: Any, bus: _BusLog | None) -> None
 
 def _replay_realtime(rec: Recorded, ex: Any, bus: _BusLog | None) -> None:
     """Each minor frame as it ran: the input frames it had (up to its last_seq), then the frame (or its skip)."""
-    packets = _packets(rec.plant)
-    last_seqs = [_packet_last_seq(p) for p in packets]
     frames = rec.frames
+    # a packet ends where a minor frame's inputs did, so that each frame has exactly the frames up to its last_seq
+    packets = _packets(rec.plant, rec.node_ids, [f[5] for f in frames])
+    last_seqs = [_packet_last_seq(p) for p in packets]
     i = 0
     for j, (k, start, ready, skipped, catch_up, last_seq) in enumerate(frames):
         while i < len(packets) and last_seqs[i] <= last_seq:
@@ -458,14 +599,27 @@ def compare(rec: Recorded, sent: list[tuple[int, int, int, int, bytes]]) -> dict
     cat = rec.catalogue
     by_key = {(m.frame_id, m.is_extended): m for m in cat.messages}
     fsw_frames = rec.fsw
+    realtime = rec.realtime
     beyond = 0
     if not rec.complete or rec.failed:
         # The log ends mid-run, possibly inside a tick, or the run's flight software died (the plant had sent
         # the next tick already): compare the ticks it holds completely, up to the last recorded FRAME_DONE;
         # what the replay sends later was never recorded.
-        horizon = max((f.tq_ns for f in fsw_frames if f.message == "FRAME_DONE"), default=-1)
-        beyond = sum(1 for s in sent if s[1] > horizon)
-        sent = [s for s in sent if s[1] <= horizon]
+        done = [f for f in fsw_frames if f.message == "FRAME_DONE"]
+        if realtime:
+            # The replay runs the minor frames the log's /fsw/frame records hold, and those can end before
+            # the recorded traffic does (a crash cuts the telemetry and the bus records at different points):
+            # compare up to the last frame both hold, by frame (the queue times were the host's clock).
+            spec = cat.message("FRAME_DONE")
+            last = rec.frames[-1][0] if rec.frames else -1
+            done = [f for f in done if int(spec.decode(f.data)[0]) <= last]
+            last = max((int(spec.decode(f.data)[0]) for f in done), default=-1)
+            beyond = sum(1 for s in sent if s[0] > last)
+            sent = [s for s in sent if s[0] <= last]
+        horizon = max((f.tq_ns for f in done), default=-1)
+        if not realtime:
+            beyond = sum(1 for s in sent if s[1] > horizon)
+            sent = [s for s in sent if s[1] <= horizon]
         fsw_frames = [f for f in fsw_frames if f.tq_ns <= horizon]
     recorded: dict[str, list[Frame]] = {}
     for f in fsw_frames:
@@ -475,7 +629,6 @@ def compare(rec: Recorded, sent: list[tuple[int, int, int, int, bytes]]) -> dict
         m = by_key.get((s[2] & 0x1FFFFFFF, bool(s[3] & FLAG_EXTENDED)))
         replayed.setdefault(m.name if m else f"0x{s[2]:x}", []).append(s)
     differing: dict[str, int] = {}
-    realtime = rec.realtime
     first: dict[str, Any] | None = None
     compared = 0
     bus_off_dropped = 0
@@ -484,7 +637,16 @@ def compare(rec: Recorded, sent: list[tuple[int, int, int, int, bytes]]) -> dict
         n = 0
         pairs: list[tuple[Frame | None, tuple[int, int, int, int, bytes] | None]]
         if realtime:
-            # the queue times were this host's clock: occurrence by occurrence
+            # the queue times were this host's clock: occurrence by occurrence, less what the replay sent while
+            # the recorded controller was bus-off (its queue times follow the recorded frame starts, on the
+            # clock the bus-off events were stamped with)
+            kept = (
+                b
+                if name in HANDSHAKE_MESSAGES  # the simulation's own, which bus faults leave alone
+                else [s for s in b if not any(t0 <= s[1] < t1 for t0, t1 in rec.bus_off)]
+            )
+            bus_off_dropped += len(b) - len(kept)
+            b = kept
             pairs = [(a[i] if i < len(a) else None, b[i] if i < len(b) else None) for i in range(max(len(a), len(b)))]
         else:
             # lockstep: a frame is known by its simulated queue time, so a frame missing on one side (sent
@@ -609,23 +771,63 @@ def _text(rep: dict[str, Any], path: str) -> str:
     return "\n".join(lines) + cut
 
 
+def _check_out(src: Path, d: Path) -> None:
+    """--out DIR must not overwrite what it replays: DIR/run.mcap the input itself (the run's own directory, or
+    a link to it) would be truncated before a byte of it was read."""
+    if d.exists() and not d.is_dir():
+        raise ReplayError(f"--out {d}: is a file, not a directory (name a directory for the replay's log)")
+    target = d / "run.mcap"
+    try:
+        same = target.exists() and src.exists() and os.path.samefile(src, target)
+    except OSError:
+        same = False  # what cannot be compared is reported by whoever reads or writes it
+    if same:
+        raise ReplayError(
+            f"--out {d}: {target} is the log being replayed ({src}): refusing to overwrite it "
+            "(name another directory for the replay's log)"
+        )
+    if target.exists() and not _is_replay_log(target):
+        # Another run's recording (or a file we cannot read): a replay's log may replace an earlier replay's only.
+        raise ReplayError(
+            f"--out {d}: {target} is a recorded run, not a replay's log: refusing to overwrite it "
+            "(name another directory, or remove it first)"
+        )
+
+
+def _is_replay_log(path: Path) -> bool:
+    from tools.runlog.reader import read_metadata
+
+    try:
+        return "replay_of" in read_metadata(path).get("run", {})
+    except Exception:  # unreadable: not known to be a replay's, so it is kept
+        return False
+
+
 def main_replay(mcap: str, sets: Sequence[str], out: str | None, as_json: bool) -> int:
     from tools.logsink import RunLogger
 
+    d = Path(out) if out else None
     try:
+        if d is not None:
+            _check_out(Path(mcap), d)
         rec = load_recorded(Path(mcap), sets)
     except ReplayError as exc:
         print(f"fswemu replay: {exc}", file=sys.stderr)
         return 2
-    d = Path(out) if out else None
     logger = None
     stream = None
     if d is not None:
-        d.mkdir(parents=True, exist_ok=True)
-        stream = (d / "run.mcap").open("wb")
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+            stream = (d / "run.mcap").open("wb")
+        except OSError as exc:
+            why = exc.strerror or exc
+            print(f"fswemu replay: --out {d}: cannot write the replay's log there: {why}", file=sys.stderr)
+            return 2
         bus = rec.resolved["bus"]
         logger = RunLogger(stream, rec.catalogue, bitrate=int(bus["bitrate"]), data_bitrate=int(bus["data_bitrate"]))
-        logger.node_names.update({1: "fsw", 2: "plant"})
+        # every sender as the recording named it (a babbling node's frames stay its own, not the plant's)
+        logger.node_names.update({nid: name for name, nid in rec.node_ids.items()})
         logger.metadata(
             "run",
             {
