@@ -242,8 +242,9 @@ def test_zero_filled_tail_after_power_loss(tmp_path: Path, run_data: bytes) -> N
     assert len(list(iter_messages(src))) == report.messages_recovered == len(stock_read(dst)["messages"])
 
 
-def test_a_corrupt_chunk_stops_the_scan_there(tmp_path: Path, run_data: bytes) -> None:
+def test_a_corrupt_chunk_is_skipped_and_everything_after_it_recovered(tmp_path: Path, run_data: bytes) -> None:
     records = walk(run_data)
+    topics = topic_of(run_data)
     chunks = [r for r in records if r.opcode == 0x06]
     bad = chunks[5]
     damaged = bytearray(run_data)
@@ -251,11 +252,50 @@ def test_a_corrupt_chunk_stops_the_scan_there(tmp_path: Path, run_data: bytes) -
     src, dst = tmp_path / "bitrot.mcap", tmp_path / "fixed.mcap"
     src.write_bytes(bytes(damaged[: chunks[12].end]))  # and cut, so there is no summary to lean on
     report = salvage(src, dst)
-    assert report.chunks_recovered == 5
-    assert report.messages_recovered == sum(len(c.messages) for c in chunks[:5])
+    kept = [c for c in chunks[:13] if c is not bad]
+    assert report.chunks_recovered == 12
+    assert [m[:4] for m in stock_read(dst)["messages"]] == [
+        (topics[m.channel_id], m.sequence, m.log_time, m.publish_time) for c in kept for m in c.messages
+    ]
+    assert report.messages_recovered == sum(len(c.messages) for c in kept)
+    # what was skipped, and what it held (from the message indexes after it)
+    (skip,) = report.skipped_chunks
+    assert skip["offset"] == bad.start and skip["bytes"] == bad.end - bad.start == report.bytes_skipped
+    lost: dict[str, int] = {}
+    for m in bad.messages:
+        lost[topics[m.channel_id]] = lost.get(topics[m.channel_id], 0) + 1
+    assert skip["topics"] == lost
+    assert "SKIPPED 1 corrupt chunk(s)" in str(report) and f"offset {bad.start:,}" in str(report)
+    assert report.bytes_dropped == 0  # the cut fell on a record boundary
+    # the readers still stop at the damage: a reader must not pass off a log with a hole as whole
+    assert len(list(iter_messages(src))) == sum(len(c.messages) for c in chunks[:5])
+
+
+def test_a_corrupt_chunk_in_a_finished_file_is_skipped(tmp_path: Path, run_data: bytes) -> None:
+    chunks = [r for r in walk(run_data) if r.opcode == 0x06]
+    damaged = bytearray(run_data)
+    damaged[chunks[2].end - 20] ^= 0xFF
+    src, dst = tmp_path / "flip.mcap", tmp_path / "fixed.mcap"
+    src.write_bytes(bytes(damaged))
+    report = salvage(src, dst)
+    assert report.data_section_intact and len(report.skipped_chunks) == 1
+    assert report.messages_recovered == sum(len(c.messages) for c in chunks) - len(chunks[2].messages)
+    assert set(stock_read(dst)["attachments"]) == {"gains.yaml", "core.txt"}  # records after the damage too
+    assert "nothing dropped" not in str(report)
+
+
+def test_a_corrupt_chunk_length_still_stops_the_scan(tmp_path: Path, run_data: bytes) -> None:
+    # The length is what skipping trusts: one that no longer lands on a record head ends the scan there.
+    chunks = [r for r in walk(run_data) if r.opcode == 0x06]
+    bad = chunks[5]
+    damaged = bytearray(run_data[: chunks[12].end])
+    length = int.from_bytes(damaged[bad.start + 1 : bad.start + 9], "little")
+    damaged[bad.start + 1 : bad.start + 9] = (length - 3).to_bytes(8, "little")  # 3 bytes short: mid-record
+    src, dst = tmp_path / "len.mcap", tmp_path / "fixed.mcap"
+    src.write_bytes(bytes(damaged))
+    report = salvage(src, dst)
+    assert report.skipped_chunks == [] and report.chunks_recovered == 5
     assert f"offset {bad.start}" in report.stop_reason
-    assert report.bytes_dropped == chunks[12].end - bad.start
-    assert len(list(iter_messages(src))) == report.messages_recovered
 
 
 def test_a_corrupt_attachment_is_not_recovered(tmp_path: Path, run_data: bytes) -> None:

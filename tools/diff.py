@@ -25,11 +25,13 @@ import numpy as np
 
 from tools.review import SIGNALS
 from tools.runlog.reader import (
-    NotMcapError,
     iter_topic_data,
+    log_error_text,
     read_attachments,
     read_metadata,
     read_run_summary,
+    refuse_overwrite,
+    require_run_log,
 )
 
 
@@ -59,11 +61,17 @@ def _meta_json(meta: dict[str, dict[str, str]], name: str, key: str) -> Any:
 
 def load(path: Path) -> dict[str, Any]:
     try:
-        summ = read_run_summary(path)
-    except FileNotFoundError:
-        raise DiffError(f"{path}: no such file") from None
-    except NotMcapError as exc:
-        raise DiffError(str(exc)) from None
+        return _load(path)
+    except DiffError:
+        raise
+    # a missing file, not MCAP, damaged (CorruptLogError), not a run log, or records not what fswemu writes
+    except (FileNotFoundError, msgspec.DecodeError, KeyError, TypeError, IndexError, ValueError) as exc:
+        raise DiffError(log_error_text(path, exc)) from None
+
+
+def _load(path: Path) -> dict[str, Any]:
+    summ = read_run_summary(path)
+    require_run_log(path, summ)
     atts = read_attachments(path)
     meta = read_metadata(path)
     resolved = json.loads(atts["scenario.resolved.json"]) if "scenario.resolved.json" in atts else {}
@@ -96,8 +104,13 @@ def load(path: Path) -> dict[str, Any]:
         for name, task_stats in st.tasks.items():
             s["tasks"][name]["overruns"] = task_stats.overruns
         summary = {"tasks": s["tasks"], "counters": dict(st.counters), "bus": s["bus"], "sim_time_s": s["sim_time_s"]}
+    spans = [(float(ts[0]), float(ts[-1])) for sig in truth.values() for ts, _y in sig.values() if ts.size]
     return {
         "path": path,
+        # the simulation time the run's truth covers (a crashed run's ends early), else its messages'
+        "span_s": [min(a for a, _ in spans), max(b for _, b in spans)]
+        if spans
+        else [(summ.start_time or 0) * 1e-9, (summ.end_time or 0) * 1e-9],
         "resolved": resolved,
         "task_config": _meta_json(meta, "fsw", "task_config") or {},
         "summary": summary,
@@ -140,6 +153,16 @@ def compare(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
         for k in sorted(set(ca) | set(cb))
         if ca.get(k) != cb.get(k) and k not in ("peak_frame_exec_ns",)
     }
+    # The signals are compared where both runs have samples: say what that leaves out.
+    (a0, a1), (b0, b1) = a["span_s"], b["span_s"]
+    lo, hi = max(a0, b0), min(a1, b1)
+    overlap = {
+        "a_s": [round(a0, 6), round(a1, 6)],
+        "b_s": [round(b0, 6), round(b1, 6)],
+        "compared_s": [round(lo, 6), round(hi, 6)] if hi >= lo else None,
+        # partial: one run covers simulation time the other does not (a crashed or shorter run)
+        "partial": not (abs(a0 - b0) < 1e-6 and abs(a1 - b1) < 1e-6),
+    }
     signals = {}
     for model in sorted(set(a["truth"]) & set(b["truth"])):
         for label in a["truth"][model]:
@@ -168,6 +191,7 @@ def compare(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
             "a": (a["summary"]["bus"] or {}).get("load_pct"),
             "b": (b["summary"]["bus"] or {}).get("load_pct"),
         },
+        "span": overlap,
         "signals": signals,
     }
 
@@ -175,6 +199,15 @@ def compare(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
 def _short(v: Any, n: int = 60) -> str:
     s = json.dumps(v) if not isinstance(v, str) else v
     return s if len(s) <= n else s[: n - 3] + "..."
+
+
+def _overlap_text(sp: dict[str, Any]) -> str:
+    if sp["compared_s"] is None:
+        return "the runs share no simulation time: no signal is compared"
+    return (
+        f"signals are compared from {sp['compared_s'][0]:.3f} to {sp['compared_s'][1]:.3f} s only; "
+        "'identical' says nothing about the rest of the longer run"
+    )
 
 
 def _text(rep: dict[str, Any]) -> str:
@@ -197,7 +230,13 @@ def _text(rep: dict[str, Any]) -> str:
             "counters that differ: " + ", ".join(f"{k} {v['a']} -> {v['b']}" for k, v in rep["counters"].items())
         )
     lines.append(f"bus load %: A {rep['bus_load_pct']['a']}  B {rep['bus_load_pct']['b']}")
-    lines.append("key signals (largest |B - A|):")
+    sp = rep["span"]
+    lines.append(
+        f"time span (s): A {sp['a_s'][0]:.3f} to {sp['a_s'][1]:.3f}, B {sp['b_s'][0]:.3f} to {sp['b_s'][1]:.3f}"
+    )
+    if sp["partial"]:
+        lines.append(f"  PARTIAL OVERLAP: {_overlap_text(sp)}")
+    lines.append("key signals (largest |B - A|" + (", over the overlap only):" if sp["partial"] else "):"))
     for k, s in rep["signals"].items():
         tag = "identical" if s["identical"] else f"{s['max_abs_difference']:.6g} at t = {s['at_t_s']:.3f} s"
         lines.append(f"  {k:<32} {tag}")
@@ -254,18 +293,27 @@ def _html(rep: dict[str, Any], a: dict[str, Any], b: dict[str, Any]) -> str:
         f"</head><body><h1>fswemu diff</h1><p>A: {html.escape(rep['a'])}<br>B: {html.escape(rep['b'])}</p>"
         f"<h2>Configuration</h2>{table(rep['configuration'])}<h2>Parameters</h2>{table(rep['parameters'])}"
         f"<h2>Timing (thread CPU µs)</h2><table><tr><th>task</th><th>A</th><th>B</th></tr>{timing_rows}</table>"
-        f"<h2>Key signals</h2>{imgs}<pre>{html.escape(json.dumps(rep['signals'], indent=1))}</pre></body></html>"
+        f"<h2>Time span</h2><p>A {rep['span']['a_s'][0]:.3f} to {rep['span']['a_s'][1]:.3f} s, "
+        f"B {rep['span']['b_s'][0]:.3f} to {rep['span']['b_s'][1]:.3f} s"
+        + (f"<br><b>PARTIAL OVERLAP</b>: {html.escape(_overlap_text(rep['span']))}" if rep["span"]["partial"] else "")
+        + f"</p><h2>Key signals</h2>{imgs}<pre>{html.escape(json.dumps(rep['signals'], indent=1))}</pre></body></html>"
     )
 
 
 def main_diff(run_a: str, run_b: str, html_out: str | None, as_json: bool) -> int:
     try:
+        if html_out:
+            refuse_overwrite(Path(html_out), [Path(run_a), Path(run_b)], DiffError)
         a, b = load(Path(run_a)), load(Path(run_b))
     except DiffError as exc:
         print(f"fswemu diff: {exc}", file=sys.stderr)
         return 2
     rep = compare(a, b)
     if html_out:
-        Path(html_out).write_text(_html(rep, a, b))
+        try:
+            Path(html_out).write_text(_html(rep, a, b))
+        except OSError as exc:
+            print(f"fswemu diff: {html_out}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
     print(json.dumps(rep, indent=2) if as_json else _text(rep))
     return 0

@@ -16,7 +16,16 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from tools.runlog.reader import NotMcapError, iter_topic_data, read_run_summary
+from tools.runlog.reader import (
+    CorruptLogError,
+    NotMcapError,
+    NotRunLogError,
+    iter_topic_data,
+    log_error_text,
+    read_run_summary,
+    refuse_overwrite,
+    require_run_log,
+)
 
 
 class ExportError(ValueError):
@@ -40,27 +49,44 @@ def _flatten(obj: dict[str, Any], prefix: str = "") -> Iterator[tuple[str, Any]]
 def rows(path: Path, topic: str) -> tuple[list[str], list[dict[str, Any]]]:
     try:
         summ = read_run_summary(path)
-    except FileNotFoundError:
-        raise ExportError(f"{path}: no such file") from None
-    except NotMcapError as exc:
-        raise ExportError(str(exc)) from None
+        require_run_log(path, summ)
+    except (FileNotFoundError, NotMcapError, NotRunLogError, CorruptLogError) as exc:
+        raise ExportError(log_error_text(path, exc)) from None
     if topic not in summ.topics:
         known = ", ".join(t for t, n in sorted(summ.topics.items()) if n)
         raise ExportError(f"{path}: no topic {topic!r}; topics with messages: {known}")
     columns: dict[str, None] = {"log_time_ns": None}
     out: list[dict[str, Any]] = []
-    for _t, log_time, data in iter_topic_data(path, [topic]):
-        row: dict[str, Any] = {"log_time_ns": log_time}
-        row.update(_flatten(json.loads(data)))
-        for k in row:
-            columns.setdefault(k)
-        out.append(row)
+    try:
+        for _t, log_time, data in iter_topic_data(path, [topic]):
+            row: dict[str, Any] = {"log_time_ns": log_time}
+            try:
+                obj = json.loads(data)
+            except ValueError:  # JSONDecodeError, and UnicodeDecodeError for bytes that are not text
+                raise ExportError(
+                    f"{path}: {topic}: the message at log time {log_time} ns is not JSON (not a fswemu run log's "
+                    "content)"
+                ) from None
+            if not isinstance(obj, dict):
+                raise ExportError(
+                    f"{path}: {topic}: the message at log time {log_time} ns is a JSON {type(obj).__name__}, "
+                    "not an object"
+                )
+            row.update(_flatten(obj))
+            for k in row:
+                columns.setdefault(k)
+            out.append(row)
+    except CorruptLogError as exc:
+        # nothing is written from a damaged log: a table silently missing a chunk's rows would be believed
+        raise ExportError(log_error_text(path, exc)) from None
     out.sort(key=lambda r: r["log_time_ns"])  # file order is chunk order; the table is in time order
     return list(columns), out
 
 
 def main_export(mcap: str, topic: str, out: str, fmt: str) -> int:
     try:
+        if out != "-":
+            refuse_overwrite(Path(out), [Path(mcap)], ExportError)
         cols, data = rows(Path(mcap), topic)
     except ExportError as exc:
         print(f"fswemu export: {exc}", file=sys.stderr)

@@ -29,10 +29,13 @@ from bus.telemetry import (
 )
 from tools.runlog.reader import (
     NotMcapError,
+    NotRunLogError,
     iter_messages,
+    log_error_text,
     read_attachments,
     read_metadata,
     read_run_summary,
+    require_run_log,
 )
 from tools.runstats import RunStats
 
@@ -126,13 +129,17 @@ def info(path: Path, *, as_json: bool = False) -> int:
         return 2
     try:
         summ = read_run_summary(path)
-    except FileNotFoundError:
-        print(f"fswemu info: {path}: no such file", file=sys.stderr)
+        require_run_log(path, summ)
+    except (FileNotFoundError, NotMcapError, NotRunLogError) as exc:
+        print(f"fswemu info: {log_error_text(path, exc)}", file=sys.stderr)
         return 2
-    except NotMcapError as exc:
-        print(f"fswemu info: {exc}", file=sys.stderr)
+    try:
+        st, meta = stats_from_log(path)
+    # a damaged chunk (CorruptLogError is a ValueError), or records that are not what fswemu writes
+    except (KeyError, TypeError, IndexError, ValueError) as exc:
+        print(f"fswemu info: {log_error_text(path, exc)}", file=sys.stderr)
+        _print_readable(path, summ)
         return 2
-    st, meta = stats_from_log(path)
     timing = st.summary()
     run = meta.get("run", {})
     ended = meta.get("summary", {})  # the runner's summary.json, when it closed the log
@@ -143,7 +150,7 @@ def info(path: Path, *, as_json: bool = False) -> int:
         # how the run ended: "ok", "failed" (error says why), or null (a crashed log, a replay's log)
         "run_status": ended.get("status"),
         "run_error": None if error in (None, "null") else error,
-        "run_warnings": _warnings(ended.get("warnings")),
+        "run_warnings": summary_warnings(ended.get("warnings")),
         "scenario": run.get("scenario"),
         "mode": run.get("mode"),
         "seed": _int_or_none(run.get("seed")),  # an MCAP metadata value is a string; summary.json's is a number
@@ -220,7 +227,16 @@ def info(path: Path, *, as_json: bool = False) -> int:
     return 0
 
 
-def _warnings(raw: str | None) -> list[str]:
+def _print_readable(path: Path, summ: Any) -> None:
+    """What the index still says of a log whose records cannot all be read: its topics and message counts."""
+    print(f"{path}: {'complete' if summ.complete else 'UNFINISHED'} index, records not all readable; the index says:")
+    print(f"  {summ.message_count} messages")
+    for t, n in sorted(summ.topics.items()):
+        print(f"    {t:<32} {n:>9}")
+    print(f"  attachments: {', '.join(summ.attachment_names) or '-'}")
+
+
+def summary_warnings(raw: str | None) -> list[str]:
     """summary.json's ``warnings`` as the log's metadata holds it (a JSON string; absent in older logs)."""
     try:
         v = json.loads(raw) if raw else []

@@ -44,13 +44,15 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from tools.info import meta_value
+from tools.info import meta_value, summary_warnings
 from tools.runlog.reader import (
     iter_topic_data,
     log_error_text,
     read_attachments,
     read_metadata,
     read_run_summary,
+    refuse_overwrite,
+    require_run_log,
 )
 
 LEVELS = {1: "debug", 2: "info", 3: "warning", 4: "error", 5: "fatal"}
@@ -112,20 +114,27 @@ def _json_array(msgs: list[bytes]) -> list[dict[str, Any]]:
     return msgspec.json.decode(b"[" + b",".join(msgs) + b"]") if msgs else []
 
 
+# What reading a log whose records are not what fswemu writes raises (a foreign or edited file): a field
+# missing (KeyError), of another type (TypeError, IndexError), or not JSON at all (DecodeError, ValueError).
+_CONTENT_ERRORS = (FileNotFoundError, msgspec.DecodeError, KeyError, TypeError, IndexError, ValueError)
+
+
 def load(path: Path) -> dict[str, Any]:
     try:
         return _load(path)
     except ReviewError:
         raise
-    except (FileNotFoundError, msgspec.DecodeError, KeyError, TypeError, ValueError) as exc:
+    except _CONTENT_ERRORS as exc:
         raise ReviewError(log_error_text(path, exc)) from None
 
 
 def _load(path: Path) -> dict[str, Any]:
     summ = read_run_summary(path)
+    require_run_log(path, summ)
     atts = read_attachments(path)
     resolved = json.loads(atts["scenario.resolved.json"]) if "scenario.resolved.json" in atts else {}
-    cost_model = meta_value(read_metadata(path).get("fsw", {}).get("cost_model", '"ideal"'))
+    meta = read_metadata(path)
+    cost_model = meta_value(meta.get("fsw", {}).get("cost_model", '"ideal"'))
     truth_topics = [t for t in summ.topics if t.startswith("/plant/") and t.endswith("/truth")]
     bus_topics = sorted({t for sig in BUS_SIGNALS.values() for t, _f, _l in sig} & set(summ.topics))
     wanted = [
@@ -138,12 +147,19 @@ def _load(path: Path) -> dict[str, Any]:
         "/can/frames",
     ]
     raw: dict[str, list[bytes]] = {t: [] for t in [*wanted, *truth_topics, *bus_topics]}
-    for t, _lt, data in iter_topic_data(path, raw):
+    log_ns: dict[str, list[int]] = {t: [] for t in raw}
+    for t, lt, data in iter_topic_data(path, raw):
         raw[t].append(data)
+        log_ns[t].append(lt)
     return {
         "path": path,
         "complete": summ.complete,
         "resolved": resolved,
+        "scenario": resolved.get("scenario", {}).get("name") or meta["run"].get("scenario"),
+        # the runner's own verdicts on the whole run (an overloaded bus, ...): summary.json's warnings
+        "warnings": summary_warnings(meta.get("summary", {}).get("warnings")),
+        "end_s": _end_s(meta, summ.end_time),
+        "log_ns": log_ns,
         "bitrate": int(resolved.get("bus", {}).get("bitrate", 1_000_000)),
         "data_bitrate": int(resolved.get("bus", {}).get("data_bitrate", 2_000_000)),
         "records": {t: _json_array(v) for t, v in raw.items()},
@@ -151,6 +167,14 @@ def _load(path: Path) -> dict[str, Any]:
         "topics": dict(summ.topics),
         "emulated": cost_model in ("table", "measured"),
     }
+
+
+def _end_s(meta: dict[str, dict[str, str]], end_ns: int | None) -> float:
+    """The simulation time the run reached (its summary's), else the log's last message time."""
+    try:
+        return float(meta_value(meta.get("summary", {})["sim_time_s"]))
+    except (KeyError, TypeError, ValueError):
+        return (end_ns or 0) * 1e-9
 
 
 def _signals(run: dict[str, Any]) -> dict[str, Series]:
@@ -176,11 +200,16 @@ def _field_series(run: dict[str, Any], topic: str, field: str) -> Series:
             known = ", ".join(t for t, n in sorted(run["topics"].items()) if n)
             raise ReviewError(f"limits: {topic}:{field}: the log has no topic {topic!r} (topics: {known})")
         # a topic the review itself does not read (any /can/MESSAGE, say): read it for this limit
-        recs = _json_array([data for _t, _lt, data in iter_topic_data(run["path"], [topic])])
+        read = list(iter_topic_data(run["path"], [topic]))
+        recs = _json_array([data for _t, _lt, data in read])
         run["records"][topic] = recs
+        run["log_ns"][topic] = [lt for _t, lt, _d in read]
     key, _, idx = field.partition(".")
     try:
-        vals = [(m.get("t_ns", 0), m[key][int(idx)] if idx else m[key]) for m in recs]
+        vals = [
+            (_stamp_ns(m, lt), m[key][int(idx)] if idx else m[key])
+            for m, lt in zip(recs, run["log_ns"][topic], strict=True)
+        ]
     except (KeyError, IndexError, ValueError, TypeError):
         raise ReviewError(f"limits: {topic}:{field}: no such field in its messages") from None
     if vals and isinstance(vals[0][1], list):
@@ -193,6 +222,19 @@ def _field_series(run: dict[str, Any], topic: str, field: str) -> Series:
         raise ReviewError(f"limits: {topic}:{field}: not a number in its messages") from None
     order = np.argsort([a for a, _ in vals], kind="stable")
     return Series(np.array([a * 1e-9 for a, _ in vals])[order], y[order])
+
+
+def _stamp_ns(m: dict[str, Any], log_ns: int) -> int:
+    """When a record happened: its own stamp where it has one, else its MCAP log time (simulation ns).
+
+    Event records (foxglove.Log) carry a ``timestamp``, not ``t_ns``; timing records carry neither.
+    """
+    if "t_ns" in m:
+        return int(m["t_ns"])
+    ts = m.get("timestamp")
+    if isinstance(ts, dict) and "sec" in ts:
+        return int(ts["sec"]) * 1_000_000_000 + int(ts.get("nsec", 0))
+    return log_ns
 
 
 def timeline(run: dict[str, Any]) -> list[dict[str, Any]]:
@@ -214,6 +256,18 @@ def timeline(run: dict[str, Any]) -> list[dict[str, Any]]:
                     "count": 1,
                 }
             )
+    # The runner's warnings judge the whole run (no one instant): on the timeline at the end of the log.
+    for w in run["warnings"]:
+        items.append(
+            {
+                "t_s": run["end_s"],
+                "kind": "run_warning",
+                "level": "warning",
+                "source": "run",
+                "text": f"the run's summary warns: {w}",
+                "count": 1,
+            }
+        )
     # On an emulated onboard computer its times are the verdict; otherwise this host's (as fswemu budget).
     emulated = run["emulated"]
     flag = "target_overrun" if emulated else "overrun"
@@ -263,6 +317,10 @@ def timeline(run: dict[str, Any]) -> list[dict[str, Any]]:
     for c in run["records"]["/fsw/counters"]:
         for key in ("malformed_frames", "lost_frames", "duplicate_frames"):
             v = int(c.get(key, 0))
+            if key == "malformed_frames":
+                # unknown-ID and bad-length frames are in malformed_frames too and have events of their own
+                # (unknown_id, bad_length): a frame is one anomaly, so only the other malformations count here
+                v -= int(c.get("unknown_id_frames", 0)) + int(c.get("bad_length_frames", 0))
             if v > last.get(key, 0):
                 items.append(
                     {
@@ -386,6 +444,43 @@ def bus_load(run: dict[str, Any]) -> Series:
     return Series(np.arange(n) + 0.5, 100.0 * busy / 1e9)
 
 
+# The executive counter that counts each anomaly kind the flight software monitors (flight_sw/executive/counters.py)
+COUNTER_OF = {
+    "unknown_id": "unknown_id_frames",
+    "bad_length": "bad_length_frames",
+    "duplicate_frame": "duplicate_frames",
+    "lost_frames": "lost_frames",
+    "barrier_miss": "barrier_misses",
+    "stale_inputs": "stale_inputs",
+    "input_invalid": "invalid_inputs",
+    "input_out_of_range": "out_of_range_inputs",
+    "input_step": "step_rejects",
+    "input_frozen": "frozen_inputs",
+    "bus_error": "bus_errors",
+    "bus_off": "bus_off_events",
+    "sync_implausible": "sync_rejected",
+    "sync_timeout": "sync_timeouts",
+    "plant_stalled": "master_stalls",
+    "plant_lost": "master_lost",
+    "deadline_missed": "deadline_misses",
+    "frame_overrun": "frame_overruns",
+    "budget_overrun": "budget_overruns",
+}
+# ... on an emulated onboard computer, whose times are the verdict (as the timeline's overruns)
+TARGET_COUNTER_OF = {"frame_overrun": "target_frame_overruns", "budget_overrun": "target_budget_overruns"}
+# Derived kinds that are the same anomaly as a logged kind of another name: counted once, under the logged name
+COUNTED_AS = {"duplicate_frames": "duplicate_frame"}
+
+
+def _final_counters(run: dict[str, Any]) -> dict[str, Any]:
+    """The executive counters at the end of the log (the last /fsw/counters record)."""
+    recs: list[dict[str, Any]] = run["records"]["/fsw/counters"]
+    if not recs:
+        return {}
+    last: dict[str, Any] = max(recs, key=lambda c: int(c.get("t_ns", 0)))
+    return last
+
+
 def review(run: dict[str, Any], limits_path: Path | None) -> tuple[dict[str, Any], dict[str, Series]]:
     sig = _signals(run)
     events = timeline(run)
@@ -413,14 +508,23 @@ def review(run: dict[str, Any], limits_path: Path | None) -> tuple[dict[str, Any
     derived: dict[str, int] = {}
     for a in anomalies:
         side = derived if a.get("derived") else logged
-        side[a["kind"]] = side.get(a["kind"], 0) + a["count"]
+        kind = COUNTED_AS.get(a["kind"], a["kind"])
+        side[kind] = side.get(kind, 0) + a["count"]
     kinds = {k: max(logged.get(k, 0), derived.get(k, 0)) for k in sorted(set(logged) | set(derived))}
+    # Events are rate-limited and the timing records may be cut short; the executive's counter is the count.
+    counters = _final_counters(run)
+    for k in kinds:
+        name = COUNTER_OF.get(k)
+        if run["emulated"] and k in TARGET_COUNTER_OF:
+            name = TARGET_COUNTER_OF[k]
+        if name is not None and name in counters:
+            kinds[k] = max(int(counters[name]), 1)  # it was seen, so at least once (a counter reset aside)
     timeline_all = sorted([*events, *[a for a in anomalies if a["kind"] == "limit_violation"]], key=lambda x: x["t_ns"])
     rep = {
         "file": str(run["path"]),
         "timeline": timeline_all,
         "complete": run["complete"],
-        "scenario": run["resolved"].get("scenario", {}).get("name"),
+        "scenario": run["scenario"],
         "anomalies": anomalies,
         "anomaly_counts": kinds,
         "first_anomaly": anomalies[0] if anomalies else None,
@@ -472,12 +576,14 @@ def _plots(run: dict[str, Any], rep: dict[str, Any], sig: dict[str, Series]) -> 
     models = {k.split(".")[0] for k in sig}
     if first is not None:
         w = (first - 2.0, first + 2.0)
-        ctx = []
+        # every model's signals, one figure per model (all.toml flies three: one stack would be unreadable)
+        ctx: dict[str, list[tuple[str, Series]]] = {}
         for k, s in sig.items():
             sel = (s.t >= w[0]) & (s.t <= w[1])
             if sel.any():
-                ctx.append((k, Series(s.t[sel], s.y[sel])))
-        panel(f"first anomaly in context: {rep['first_anomaly']['kind']} at {first:.3f} s", ctx[:10], w)
+                ctx.setdefault(k.split(".")[0], []).append((k, Series(s.t[sel], s.y[sel])))
+        for model, names in ctx.items():
+            panel(f"first anomaly in context: {rep['first_anomaly']['kind']} at {first:.3f} s: {model}", names, w)
     if "launch_vehicle" in models:
         names = [
             (k, sig[f"launch_vehicle.{k}"])
@@ -584,12 +690,23 @@ def _text(rep: dict[str, Any]) -> str:
 
 def main_review(mcap: str, html_out: str | None, limits: str | None, as_json: bool) -> int:
     try:
+        if html_out:
+            refuse_overwrite(Path(html_out), [Path(mcap), *([Path(limits)] if limits else [])], ReviewError)
         run = load(Path(mcap))
-        rep, sig = review(run, Path(limits) if limits else None)
+        try:
+            rep, sig = review(run, Path(limits) if limits else None)
+        except ReviewError:
+            raise
+        except _CONTENT_ERRORS as exc:  # records that are not what fswemu writes, found as they are analysed
+            raise ReviewError(log_error_text(mcap, exc)) from None
     except ReviewError as exc:
         print(f"fswemu review: {exc}", file=sys.stderr)
         return 2
     if html_out:
-        Path(html_out).write_text(_html(rep, _plots(run, rep, sig)))
+        try:
+            Path(html_out).write_text(_html(rep, _plots(run, rep, sig)))
+        except OSError as exc:
+            print(f"fswemu review: {html_out}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
     print(json.dumps(rep, indent=2) if as_json else _text(rep))
     return 0 if rep["passed"] else 1

@@ -31,6 +31,7 @@ from ._format import (
     OP_FOOTER,
     OP_HEADER,
     OP_MESSAGE,
+    OP_MESSAGE_INDEX,
     OP_METADATA,
     OP_SCHEMA,
     OPCODE_NAMES,
@@ -58,6 +59,7 @@ __all__ = [
     "MessageTuple",
     "NotMcapError",
     "Scanner",
+    "SkippedChunk",
     "check_magic",
     "read_batch",
 ]
@@ -71,6 +73,15 @@ _MESSAGE_FIELDS_UNPACK = MESSAGE_FIELDS.unpack_from
 
 class NotMcapError(ValueError):
     """The file does not start with the MCAP magic, so it is not an MCAP file at all."""
+
+
+class SkippedChunk(NamedTuple):
+    """A Chunk record whose framing is intact but whose content is not (CRC mismatch, undecompressable)."""
+
+    offset: int  # file offset of the record
+    length: int  # whole record, opcode and length prefix included
+    reason: str
+    counts: dict[int, int]  # channel id -> messages lost, from the MessageIndex records after it (when present)
 
 
 class MessageBatch(NamedTuple):
@@ -109,6 +120,9 @@ class Scanner:
     ``materialize``: decode message payloads into :attr:`MessageBatch.messages`; otherwise
     only per-channel counts are produced (chunks are still fully validated).
     ``want_channel``: with ``materialize``, keep only messages on channels it accepts.
+    ``skip_corrupt_chunks``: a corrupt Chunk whose record length still frames it (the next record starts
+    right after it, or the file ends there) is skipped and listed in :attr:`skipped` instead of ending the
+    scan: one flipped bit must not cost everything after it (salvage). Readers keep the default, stopping.
 
     After iteration: :attr:`stop_reason`, :attr:`good_end` (offset just past the last intact
     record), :attr:`reached_end` (a DataEnd or Footer was read, so nothing was lost),
@@ -123,6 +137,7 @@ class Scanner:
         path: object = "<stream>",
         materialize: bool = True,
         want_channel: Callable[[ChannelRec], bool] | None = None,
+        skip_corrupt_chunks: bool = False,
     ) -> None:
         self._f = f
         self._size = size
@@ -136,6 +151,9 @@ class Scanner:
         self.reached_end = False
         self.data_crc_ok: bool | None = None
         self.header: HeaderRec | None = None
+        self._skip_corrupt_chunks = skip_corrupt_chunks
+        self.skipped: list[SkippedChunk] = []
+        self._index_at = -1  # where the next MessageIndex of the last skipped chunk would start
 
     def __iter__(self) -> Iterator[Event]:
         f = self._f
@@ -180,12 +198,19 @@ class Scanner:
                 return
             try:
                 events = self._record(opcode, body, pos, RECORD_HEAD_SIZE + length)
-            except CorruptRecord as exc:
-                self.stop_reason = f"{name} record at offset {pos} is corrupt: {exc}"
-                return
-            except _Unsupported as exc:
-                self.stop_reason = f"{name} record at offset {pos} cannot be read: {exc}"
-                return
+            except (CorruptRecord, _Unsupported) as exc:
+                what = "is corrupt" if isinstance(exc, CorruptRecord) else "cannot be read"
+                if opcode == OP_CHUNK and self._skip_corrupt_chunks and self._framed(pos + RECORD_HEAD_SIZE + length):
+                    self.skipped.append(SkippedChunk(pos, RECORD_HEAD_SIZE + length, f"{what}: {exc}", {}))
+                    events = []
+                    self._index_at = pos + RECORD_HEAD_SIZE + length
+                else:
+                    self.stop_reason = f"{name} record at offset {pos} {what}: {exc}"
+                    return
+            if opcode == OP_MESSAGE_INDEX and self._index_at == pos:
+                # the message indexes a writer puts right after a chunk: what the skipped chunk held
+                self._count_lost(body)
+                self._index_at = pos + RECORD_HEAD_SIZE + length
             if opcode == OP_DATA_END:
                 stored = U32.unpack_from(body, 0)[0] if length >= 4 else 0
                 self.data_crc_ok = None if stored == 0 else stored == crc
@@ -200,6 +225,33 @@ class Scanner:
                 self.reached_end = True
                 self.stop_reason = f"end of the data section ({name} at offset {pos - RECORD_HEAD_SIZE - length})"
                 return
+
+    def _framed(self, end: int) -> bool:
+        """Whether a record ending at ``end`` is followed by a record head that looks like one (or by the end).
+
+        What makes it safe to trust a corrupt chunk's length: a flipped length lands mid-record, where a
+        known opcode and a length that fits the file are unlikely; then the scan stops as it always did.
+        """
+        if end == self._size:
+            return True
+        if self._size - end < RECORD_HEAD_SIZE:
+            return False
+        here = self._f.tell()
+        try:
+            self._f.seek(end)
+            opcode, length = RECORD_HEAD.unpack(self._f.read(RECORD_HEAD_SIZE))
+        finally:
+            self._f.seek(here)
+        return opcode in OPCODE_NAMES and opcode != OP_HEADER and length <= self._size - end - RECORD_HEAD_SIZE
+
+    def _count_lost(self, body: bytes) -> None:
+        """A MessageIndex right after a skipped chunk: how many messages of which channel the chunk held."""
+        if len(body) < 6:
+            return
+        cid = U16.unpack_from(body, 0)[0]
+        entries = U32.unpack_from(body, 2)[0] // 16  # (log_time u64, offset u64) per message
+        counts = self.skipped[-1].counts
+        counts[cid] = counts.get(cid, 0) + entries
 
     # ---------------------------------------------------------------- per record
 

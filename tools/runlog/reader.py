@@ -77,11 +77,14 @@ __all__ = [
     "EmptyLogError",
     "LogSummary",
     "NotMcapError",
+    "NotRunLogError",
     "iter_messages",
     "read_attachments",
     "read_metadata",
     "read_run_summary",
     "read_summary",
+    "refuse_overwrite",
+    "require_run_log",
 ]
 
 PathLike = str | os.PathLike[str]
@@ -110,6 +113,8 @@ def log_error_text(path: PathLike, exc: BaseException) -> str:
         return f"{path}: no such file"
     if isinstance(exc, NotMcapError):
         return str(exc)  # it names the file and what it starts with
+    if isinstance(exc, NotRunLogError):
+        return str(exc)
     if isinstance(exc, CorruptLogError):
         text = str(exc).removeprefix(f"{path}: ")  # some name the file already
         return f"{path}: damaged log: {text}"
@@ -445,6 +450,37 @@ def read_run_summary(path: PathLike) -> LogSummary:
             f"{path}: holds no MCAP records ({size} bytes): nothing was logged (a run stopped as it opened its log?)"
         )
     return summ
+
+
+class NotRunLogError(ValueError):
+    """A readable MCAP file that no fswemu run (or replay) wrote: it has no ``run`` metadata record."""
+
+
+def require_run_log(path: PathLike, summ: LogSummary) -> None:
+    """Refuse, by name, an MCAP that is not a fswemu run log (the stock ``mcap`` tools' output, another program's).
+
+    Every run and replay writes its ``run`` metadata record as it opens the log, so even a crashed run's log
+    has it; without it the topics, if any, are someone else's and the analyses would report nonsense.
+    """
+    if "run" not in summ.metadata:
+        held = ", ".join(sorted(summ.metadata)) or "none"
+        raise NotRunLogError(f"{path}: not a fswemu run log (no 'run' metadata record; metadata records: {held})")
+
+
+def refuse_overwrite(out: PathLike, inputs: Iterable[PathLike], error: type[Exception]) -> None:
+    """Raise ``error`` when the output file ``out`` is one of ``inputs`` (by inode: links and ``./`` included).
+
+    Checked before anything is written: a report written over its own run log destroys the recording.
+    """
+    if not os.path.exists(out):
+        return
+    for src in inputs:
+        try:
+            same = os.path.samefile(src, out)
+        except OSError:  # an input that does not exist is reported by whoever reads it
+            continue
+        if same:
+            raise error(f"{out}: is the input {src}: refusing to overwrite it (name another output file)")
 
 
 def read_summary(path: PathLike) -> LogSummary:

@@ -2,10 +2,15 @@
 
 The source is walked with the validating :class:`~tools.runlog._scan.Scanner`: every schema,
 channel, attachment and metadata record and every chunk that is intact (CRC32s checked where
-the writer stored them) up to the first torn or corrupt record is copied, in file order, into a
+the writer stored them) up to the first torn record is copied, in file order, into a
 fresh file written by :class:`~tools.runlog.writer.McapWriter`, which supplies the summary,
 indexes, statistics and footer the crash never wrote. Message sequence numbers, publish times
 and log times are kept as they were; chunk boundaries are the new writer's own.
+
+A chunk that is corrupt (CRC32 mismatch, undecompressable) but still framed -- its record length
+lands on the next record -- is skipped, and the scan goes on after it: the report lists each one,
+with the messages it held per topic where the message indexes after it say. Any other damage
+(a corrupt length, an attachment, a metadata record) ends the scan there, as a cut does.
 
 The output is first written beside ``dst`` and renamed into place, so a failed salvage never
 leaves a half-written ``dst``.
@@ -16,7 +21,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 from ._format import AttachmentRec, ChannelRec, MetadataRec, SchemaRec
 from ._scan import MessageBatch, NotMcapError, Scanner
@@ -45,10 +50,19 @@ class SalvageReport:
     data_section_intact: bool = False  # the source's data section reached its DataEnd/Footer
     stop_reason: str = ""
     warnings: list[str] = field(default_factory=list)
+    # corrupt chunks skipped: {"offset", "bytes", "reason", "topics": {topic: messages lost (per the message
+    # index after the chunk; empty when there was none)}}
+    skipped_chunks: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def bytes_skipped(self) -> int:
+        return sum(int(c["bytes"]) for c in self.skipped_chunks)
 
     def __str__(self) -> str:
-        if self.data_section_intact:
+        if self.data_section_intact and not self.skipped_chunks:
             state = "data section intact, nothing dropped"
+        elif self.data_section_intact:
+            state = "data section read to its end, but corrupt chunks skipped (below)"
         else:
             state = f"cut off, {self.bytes_dropped:,} trailing bytes dropped"
         lines = [
@@ -61,6 +75,19 @@ class SalvageReport:
         ]
         width = max((len(t) for t in self.topics), default=0)
         lines += [f"    {topic:<{width}}  {count:,}" for topic, count in self.topics.items()]
+        if self.skipped_chunks:
+            lost: dict[str, int] = {}
+            for c in self.skipped_chunks:
+                for topic, n in c["topics"].items():
+                    lost[topic] = lost.get(topic, 0) + n
+            lines.append(
+                f"  SKIPPED {len(self.skipped_chunks):,} corrupt chunk(s), {self.bytes_skipped:,} bytes; "
+                + (f"{sum(lost.values()):,} messages lost on {len(lost)} topics" if lost else "messages lost unknown")
+            )
+            lines += [
+                f"    chunk at offset {c['offset']:,} ({c['bytes']:,} bytes) {c['reason']}" for c in self.skipped_chunks
+            ]
+            lines += [f"    lost {topic:<{width}}  {n:,}" for topic, n in sorted(lost.items())]
         lines += [f"  warning: {w}" for w in self.warnings]
         return "\n".join(lines)
 
@@ -98,7 +125,7 @@ def salvage(src: Path, dst: Path) -> SalvageReport:
 
 
 def _copy(f: BinaryIO, size: int, src: Path, dst: Path, out: BinaryIO) -> SalvageReport:
-    scanner = Scanner(f, size, path=src, materialize=True)
+    scanner = Scanner(f, size, path=src, materialize=True, skip_corrupt_chunks=True)
     writer: McapWriter | None = None
     schema_ids: dict[int, int] = {}  # source id -> new id
     schemas: dict[int, SchemaRec] = {}
@@ -169,8 +196,18 @@ def _copy(f: BinaryIO, size: int, src: Path, dst: Path, out: BinaryIO) -> Salvag
 
     if orphans:
         warnings.append(f"{orphans:,} messages name a channel id with no Channel record; dropped")
-    if scanner.data_crc_ok is False:
+    if scanner.data_crc_ok is False and not scanner.skipped:  # a skipped chunk explains the mismatch
         warnings.append("the DataEnd CRC32 does not match the source's data section")
+    topic_of = {cid: ch.topic for cid, ch in channels.items()}
+    skipped = [
+        {
+            "offset": c.offset,
+            "bytes": c.length,
+            "reason": c.reason,
+            "topics": {topic_of.get(cid, f"channel id {cid}"): n for cid, n in sorted(c.counts.items())},
+        }
+        for c in scanner.skipped
+    ]
     return SalvageReport(
         src=src,
         dst=dst,
@@ -184,4 +221,5 @@ def _copy(f: BinaryIO, size: int, src: Path, dst: Path, out: BinaryIO) -> Salvag
         data_section_intact=scanner.reached_end,
         stop_reason=scanner.stop_reason,
         warnings=warnings,
+        skipped_chunks=skipped,
     )
