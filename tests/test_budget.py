@@ -300,3 +300,210 @@ def test_a_skip_decided_near_the_end_gives_up_only_frames_that_exist() -> None:
     c = r.counters
     assert c["skip_events"] >= 2 and c["skipped_slots"] > 0
     assert c["slots_processed"] + c["skipped_slots"] == sc.resolved["run"]["n_ticks"] == 2500
+
+
+# -- honest verdicts: what the onboard clock shows, what the analysis cannot bound, what never ran ----------
+
+
+def _synthetic_run(tasks: dict[str, object], n: int = 300, **kw: object) -> object:
+    """A lockstep run of an ideal computer with these tasks (no scenario: no message analysis)."""
+    import numpy as np
+
+    from tools.budget import RunData
+
+    fields: dict[str, object] = {
+        "path": Path("x.mcap"),
+        "meta": {},
+        "schedule": {},
+        "resolved": None,
+        "period_us": 10_000.0,
+        "slots": 100,
+        "cost_model": "ideal",
+        "cpu_scale": 1.0,
+        "overrun_clock": "cpu",
+        "tasks": tasks,
+        "frame": np.arange(n),
+        "util_wall": np.zeros(n),
+        "util_cpu": np.zeros(n),
+        "util_target": np.zeros(n),
+        "lateness_us": np.zeros(n),
+        "skipped": np.zeros(n, dtype=bool),
+        "bus": {},
+        "complete": True,
+        "run_status": "ok",
+    }
+    fields.update(kw)
+    return RunData(**fields)  # type: ignore[arg-type]
+
+
+def _failed(rep: dict[str, object]) -> list[tuple[str, str, str]]:
+    return [(v["kind"], v["name"], v["limit"]) for v in rep["verdicts"] if not v["passed"]]  # type: ignore[attr-defined]
+
+
+def test_an_injected_overrun_skip_or_safe_mode_fails_the_default_gate(tmp_path: Path) -> None:
+    # One 5 ms overrun in 300 activations of the ideal computer hides below the p99 of this host's clock; the
+    # onboard clock (deterministic in lockstep) shows it. It passed: "18 of 18 pass".
+    mcap, s = _lateral_budget(
+        tmp_path, REPO / "scenarios" / "lateral.toml",
+        'inject=[{kind="overrun", task="lateral_law", frames=[100], extra_us=5000}]',
+    )
+    assert s["counters"]["target_budget_overruns"] == 1  # type: ignore[index]
+    rc, rep = _budget(mcap)
+    assert rc == 1 and _failed(rep) == [("task", "lateral_law", "target_overruns")]
+    # 35 ms in a 10 ms frame with the safe-mode policy: frames skipped, safe mode latched
+    (tmp_path / "run").rename(tmp_path / "first")
+    mcap, s = _lateral_budget(
+        tmp_path, REPO / "scenarios" / "lateral.toml", "executive.lateness_policy=safe_mode",
+        'inject=[{kind="overrun", task="lateral_law", frames=[100], extra_us=35000}]',
+    )
+    assert s["counters"]["safe_mode_entries"] == 1 and s["counters"]["skipped_slots"] > 0  # type: ignore[index]
+    rc, rep = _budget(mcap)
+    failed = _failed(rep)
+    assert rc == 1 and {
+        ("task", "lateral_law", "target_overruns"),
+        ("frame", "minor frame", "target_utilisation_pct"),
+        ("frame", "minor frame", "skipped"),
+        ("frame", "minor frame", "safe_mode"),
+    } <= set(failed)
+
+
+def test_a_missed_deadline_fails_and_a_limits_file_may_allow_it() -> None:
+    from tools.budget import TaskData, report
+
+    g = TaskData(frame=[0, 100], releases=[0, 100], wall=[5.0, 5.0], cpu=[5.0, 5.0], target=[0.0, 0.0],
+                 budget_us=8000.0, budgets=[8000.0, 8000.0], deadline_misses=1)
+    run = _synthetic_run({"guidance": g})
+    rep = report(run, {})  # type: ignore[arg-type]
+    assert not rep["passed"] and _failed(rep) == [("task", "guidance", "deadline_misses")]
+    allowed = report(run, {"tasks": {"guidance": {"deadline_misses": 1.0}}})  # type: ignore[arg-type]
+    assert allowed["passed"]
+    # in realtime the onboard computer is this host: reported, not a verdict
+    rt = _synthetic_run({"guidance": g}, mode="realtime", overrun_clock="wall")
+    assert report(rt, {})["passed"]  # type: ignore[arg-type]
+
+
+def test_each_activation_is_checked_against_its_own_budget() -> None:
+    from tools.budget import TaskData, _text, junit_xml, report
+
+    # lateral_law in two activities (slot 0 at 5 µs, every frame at 1000 µs): the first record's budget was
+    # taken for all, 237 "overruns" where the executive counted 3
+    n = 300
+    budgets = [5.0 if k % 100 == 0 else 1000.0 for k in range(n)]
+    td = TaskData(frame=list(range(n)), releases=list(range(n)), wall=[20.0] * n, cpu=[20.0] * n,
+                  target=[0.0] * n, budget_us=5.0, budgets=budgets)
+    rep = report(_synthetic_run({"lateral_law": td}), {})  # type: ignore[arg-type]
+    t = rep["tasks"]["lateral_law"]
+    assert t["overruns"] == 3 and t["budget_range_us"] == [5.0, 1000.0] and t["margin_us"] == -15.0
+    assert _failed(rep) == [("task", "lateral_law (budget 5 µs)", "p99_us")]
+    assert {v["name"] for v in rep["verdicts"] if v["kind"] == "task" and v["passed"]} >= {
+        "lateral_law (budget 1000 µs)"
+    }
+    assert "lateral_law 5-1000 µs" in _text(rep) and 'name="task.lateral_law (budget 5 µs).p99_us"' in junit_xml(rep)
+
+
+def test_a_task_that_never_ran_is_not_checked_rather_than_failed() -> None:
+    from tools.budget import TaskData, _text, junit_xml, report
+
+    ran = TaskData(frame=[0, 1], releases=[0, 1], wall=[9.0, 9.0], cpu=[9.0, 9.0], target=[0.0, 0.0],
+                   budget_us=1000.0, budgets=[1000.0, 1000.0])
+    rep = report(_synthetic_run({"lateral_law": ran, "housekeeping": TaskData(budget_us=1000.0)}), {})  # type: ignore[arg-type]
+    assert rep["passed"]  # it failed: "task housekeeping: p99_us = None not <= 1000.0"
+    skipped = [(v["name"], v["limit"], v["reason"]) for v in rep["not_checked"]]
+    assert ("housekeeping", "p99_us", "no activations in the run") in skipped
+    assert rep["tasks"]["housekeeping"]["margin_us"] is None
+    text = _text(rep)
+    assert "housekeeping" in text and "no activations in the run" in text and "not checked" in text
+    xml = ET.fromstring(junit_xml(rep))
+    assert xml.get("skipped") == str(len(skipped)) and len(xml.findall("testcase/skipped")) == len(skipped)
+
+
+def test_releases_in_skipped_frames_are_releases() -> None:
+    import numpy as np
+
+    from tools.budget import TaskData, _rate_groups
+
+    # a 500 Hz task at every 2 ms frame: the log has no activation in a skipped frame, which is still a release
+    frames = np.arange(1000)
+    skipped = (frames >= 500) & (frames < 750)
+    td = TaskData(releases=[int(f) for f in frames[~skipped]])
+    run = _synthetic_run({"robot_joint": td}, n=1000, period_us=2000.0, skipped=skipped,
+                         meta={"fsw": {"task_periods_ns": json.dumps({"robot_joint": 2_000_000})}})
+    g = _rate_groups(run)["500 Hz"]  # type: ignore[arg-type]
+    assert g["skipped_releases"] == 250 and g["releases"] == 1000 and g["slips"] <= g["releases"]
+
+
+def test_realtime_messages_are_not_checked_against_the_analysis_but_limits_apply(tmp_path: Path) -> None:
+    # In realtime the hub times packets in arrival order: SYNC waited behind the software's outputs (714 µs
+    # against a WCRT of 270) and failed the gate at 9.5 % bus load.
+    out = tmp_path / "rt"
+    r = fswemu("run", str(REPO / "scenarios" / "lateral.toml"), "--mode", "realtime", "--duration", "1",
+               "--out", str(out), "-q", timeout=120)
+    assert r.returncode == 0, r.stderr
+    limits = tmp_path / "l.toml"
+    limits.write_text("[messages.SYNC]\nlatency_us = 0.5\n")
+    junit = tmp_path / "b.xml"
+    _rc, rep = _budget(out / "run.mcap", "--limits", str(limits), "--junit", str(junit))
+    msgs = [v for v in rep["verdicts"] if v["kind"] == "message"]  # type: ignore[attr-defined]
+    assert [(v["name"], v["source"], v["passed"]) for v in msgs] == [("SYNC", "limits file", False)]
+    skipped = {v["name"]: v for v in rep["not_checked"] if v["kind"] == "message"}  # type: ignore[attr-defined]
+    assert "SYNC" not in skipped and {"AIR_DATA", "ACCEL_CMD", "FRAME_DONE"} <= set(skipped)
+    assert all("realtime" in v["reason"] and v["source"] == "analysed WCRT" for v in skipped.values())
+    cases = {c.get("name"): c for c in ET.parse(junit).getroot().iter("testcase")}
+    assert cases["message.AIR_DATA.latency_us"].find("skipped") is not None
+    assert cases["message.SYNC.latency_us"].find("failure") is not None
+
+
+def test_bad_limits_files_and_damaged_logs_are_one_line_exit_2(tmp_path: Path) -> None:
+    mcap, _ = _lateral_budget(tmp_path, REPO / "scenarios" / "lateral.toml")
+    binary = tmp_path / "bin.toml"
+    binary.write_bytes(b"\xff\xfe")
+    for bad, words in ((binary, "not a UTF-8 text file"), (tmp_path, "cannot read the limits file")):
+        r = fswemu("budget", str(mcap), "--limits", str(bad))
+        assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+        assert str(bad) in r.stderr and words in r.stderr and "Traceback" not in r.stderr
+    # one byte flipped inside a chunk: CorruptLogError was a traceback, exit 1
+    from mcap.reader import make_reader
+
+    with mcap.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    timing = next(c.id for c in summary.channels.values() if c.topic == "/fsw/timing")
+    chunk = next(ci for ci in summary.chunk_indexes if timing in ci.message_index_offsets)
+    data = bytearray(mcap.read_bytes())
+    data[chunk.chunk_start_offset + chunk.chunk_length // 2] ^= 0xFF  # in the compressed records budget reads
+    flipped = tmp_path / "flipped.mcap"
+    flipped.write_bytes(bytes(data))
+    r = fswemu("budget", str(flipped))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert "flipped.mcap: damaged log" in r.stderr
+
+
+def test_run_scenario_takes_relative_paths_from_the_callers_directory(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import shutil
+
+    for d in ("scenarios", "schedules", "gains"):
+        shutil.copytree(REPO / d, tmp_path / "proj" / d)
+    monkeypatch.chdir(tmp_path)
+    # both relative to here, not to the repository where the run starts
+    run = run_scenario("proj/scenarios/lateral.toml", out="rel", duration_s=0.5, timeout_s=120)
+    assert run.out == tmp_path / "rel" and (tmp_path / "rel" / "run.mcap").is_file()
+    assert run.summary["status"] == "ok" and run.budget["passed"]
+
+
+def test_an_unfinished_log_with_a_message_limit_is_unfinished_not_bad_input(tmp_path: Path) -> None:
+    mcap, _ = _lateral_budget(tmp_path, REPO / "scenarios" / "lateral.toml")
+    cut = tmp_path / "cut.mcap"
+    data = mcap.read_bytes()
+    cut.write_bytes(data[: len(data) * 6 // 10])  # the runner died: no summary, so no measured message
+    limits = tmp_path / "l.toml"
+    limits.write_text("[messages.SYNC]\nlatency_us = 500\n")
+    # exit 2 it was: "no such message on the bus of this run"
+    r = fswemu("budget", str(cut), "--limits", str(limits), timeout=120)
+    assert r.returncode == 1 and "run log: the log is unfinished" in r.stdout, r.stderr
+    assert "not checked: message SYNC: latency_us (limits file): no latency measured: the log is unfinished" in r.stdout
+    # the catalogue the run flew still refuses a name that is not in it
+    limits.write_text("[messages.SYNK]\nlatency_us = 500\n")
+    r = fswemu("budget", str(cut), "--limits", str(limits), timeout=120)
+    assert r.returncode == 2 and "[messages.SYNK]: no such message" in r.stderr

@@ -292,3 +292,68 @@ def test_cli_entry_exit_status_and_json(capsys: pytest.CaptureFixture[str], tmp_
     assert "--bitrate" in capsys.readouterr().err
     assert main_bus_analyze(str(SCENARIOS / "lateral.toml"), error_rate=-1.0) == 2
     assert "--error-rate" in capsys.readouterr().err
+
+
+# -- periods, the breakdown search, injected overruns, where the analysis bounds nothing ----------------------
+
+HZ1000 = """\
+minor_frame_hz = 1000
+major_frame_s = 1.0
+[[activity]]
+task = "lateral_law"
+rate_hz = 1000
+budget_us = 100
+[[activity]]
+task = "attitude_ref"
+divisor = 2
+budget_us = 100
+[[activity]]
+task = "housekeeping"
+slot = 3
+budget_us = 100
+"""
+
+
+def test_a_task_faster_than_the_catalogue_period_is_analysed_at_its_rate(tmp_path: Path) -> None:
+    # lateral_law at 1 kHz sends ACCEL_CMD every 1 ms: analysed at the catalogue's 10 ms, the load was 33.79 %
+    # where the run measures 51.34 %
+    sched = tmp_path / "hz1000.toml"
+    sched.write_text(HZ1000)
+    a = _analysis(SCENARIOS / "lateral.toml", [f"executive.schedule={sched}"])
+    assert a["messages"]["ACCEL_CMD"]["period_ms"] == 1.0
+    assert a["load_pct"] == pytest.approx(51.34, abs=0.01)
+    # an output sent every n-th activation keeps the catalogue period while n activations span it ...
+    robot = _analysis(SCENARIOS / "robot.toml")
+    assert robot["messages"]["ROBOT_DRIVE"]["period_ms"] == 100.0
+    # ... and is analysed at n activations where the task is set to send more often
+    fast = _analysis(SCENARIOS / "robot.toml", ["robot.drive_every=5"])
+    assert fast["messages"]["ROBOT_DRIVE"]["period_ms"] == 10.0
+
+
+def test_the_breakdown_scale_does_not_depend_on_where_the_search_starts() -> None:
+    # from --period-scale 1e9 the search was floored at 1e9 / 2**30 = 0.93: it gave 0.93138, the truth 0.2025
+    base = _analysis(SCENARIOS / "lateral.toml", breakdown=True)["breakdown"]["period_scale"]
+    high = _analysis(SCENARIOS / "lateral.toml", period_scale=1e9, breakdown=True)["breakdown"]["period_scale"]
+    assert base == pytest.approx(0.2025, rel=1e-3) and high == pytest.approx(base, rel=1e-3)
+
+
+def test_an_overrun_injected_after_the_end_delays_nothing() -> None:
+    # 1 ms extra in each of 50 frames from 0.9 s: a 1 s run holds 10 of them, yet all 50 were summed
+    def wcrt(duration_s: float, lasting_s: float) -> float:
+        inject = f'inject=[{{kind="overrun", task="lateral_law", at_s=0.9, duration_s={lasting_s}, extra_us=1000}}]'
+        a = _analysis(SCENARIOS / "lateral.toml", [f"scenario.duration_s={duration_s}", inject])
+        return float(a["messages"]["ACCEL_CMD"]["wcrt_us"])
+
+    assert wcrt(1, 0.5) == wcrt(1, 0.1)  # the 10 frames inside the run
+    assert wcrt(2, 0.5) - wcrt(1, 0.5) == pytest.approx(40_000)  # the 40 more a longer run holds
+
+
+def test_the_analysis_says_where_its_wcrt_bounds_nothing() -> None:
+    lockstep = _analysis(SCENARIOS / "lateral.toml")
+    assert all(m["no_bound"] is None for m in lockstep["messages"].values())
+    realtime = _analysis(SCENARIOS / "lateral.toml", ["scenario.mode=realtime"])
+    assert all("realtime" in m["no_bound"] for m in realtime["messages"].values())
+    # 50x slower, all.toml's CPU is loaded beyond its minor frames: no queuing bound, for any frame
+    slow = _analysis(SCENARIOS / "all.toml", ["executive.cpu_scale=50"])
+    assert all(m["no_bound"] for m in slow["messages"].values())
+    assert slow["messages"]["ACCEL_CMD"]["no_bound"] == slow["messages"]["ACCEL_CMD"]["reason"]

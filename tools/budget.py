@@ -5,7 +5,8 @@ Read from the log alone (the schedule table and the scenario are attachments of 
 
 - per task: activations, execution time min/mean/p99/p99.9/max on each clock (wall and thread CPU of this
   host; and the onboard computer's when the run emulated one, ``executive.cost_model``/``cpu_scale``),
-  budget, margin (budget - max), overruns;
+  budget, margin (budget - time of the tightest activation), overruns; each activation against the budget
+  of its own record (two activities of one task, a BUD_* change);
 - per minor frame: the utilisation histogram, the worst frame and what ran in it;
 - per rate group: slips (releases in a frame that started late, or was skipped);
 - per CAN message: latency from queued to delivered (min/p99/max, as the hub measured it) against its
@@ -14,7 +15,7 @@ Read from the log alone (the schedule table and the scenario are attachments of 
 The verdict clock is the onboard computer's when emulated (the point of emulation), else the run's overrun
 clock (thread CPU in lockstep, wall in realtime). Every limit is a verdict; LIMITS.toml::
 
-    [tasks.guidance]          # any of p99_us, max_us, margin_pct, overruns
+    [tasks.guidance]          # any of p99_us, max_us, margin_pct, overruns, target_overruns, deadline_misses
     p99_us = 1500
     margin_pct = 20
     [messages.ROBOT_QREF]     # latency_us
@@ -26,7 +27,11 @@ clock (thread CPU in lockstep, wall in realtime). Every limit is a verdict; LIMI
 Defaults, from the schedule: on an emulated onboard computer (deterministic times) every task ``max_us`` =
 its budget and ``overruns`` = 0, and the frame's maximum utilisation <= the schedule's ``max_utilisation_pct``
 (100); measured on this host, which is no real-time machine, the p99 instead of the maximum (the maximum and
-the overruns are reported; a limits file can demand them). Every message ``latency_us`` <= its analysed WCRT.
+the overruns are reported; a limits file can demand them). In lockstep, whatever the cost model, the onboard
+computer's clock is deterministic: every task ``target_overruns`` = 0 and ``deadline_misses`` = 0, the frame's
+target utilisation <= that bound, no frame skipped, none in safe mode. Every message ``latency_us`` <= its
+analysed WCRT where the analysis bounds it (not in realtime, nor with the CPU loaded beyond its frames: those
+are reported as not checked, with the reason). A task that never ran is not checked either.
 And the run itself: the log complete (a crashed run's is not) and the run not failed (a process died).
 Exit 0 when every verdict passes, 1 otherwise, 2 on bad input.
 """
@@ -47,14 +52,15 @@ import msgspec
 import numpy as np
 
 from tools.runlog.reader import (
-    NotMcapError,
     iter_topic_data,
+    log_error_text,
     read_attachments,
     read_metadata,
     read_run_summary,
 )
 
-TASK_LIMITS = ("p99_us", "max_us", "margin_pct", "overruns")
+TASK_LIMITS = ("p99_us", "max_us", "margin_pct", "overruns", "target_overruns", "deadline_misses")
+ONBOARD_LIMITS = ("target_overruns", "deadline_misses")  # default 0 in lockstep, whatever the other limits
 STAT_KEYS = ("min", "mean", "p99", "p99_9", "max")
 
 
@@ -70,6 +76,7 @@ class TaskData:
     cpu: list[float] = field(default_factory=list)
     target: list[float] = field(default_factory=list)
     budget_us: float = 0.0
+    budgets: list[float] = field(default_factory=list)  # per activation, from its own record (BUD_* may change it)
     slices: int = 0
     deadline_misses: int = 0
     safe_skipped: int = 0
@@ -99,6 +106,7 @@ class RunData:
     run_status: str | None = None  # "ok", "failed", or None (a crashed log, a replay's log)
     run_error: str | None = None
     mode: str = "lockstep"
+    safe_mode: np.ndarray | None = None  # bool per frame record: the frame ran in safe mode
 
     @property
     def clock(self) -> str:
@@ -115,13 +123,22 @@ def _meta(meta: dict[str, dict[str, str]], name: str, key: str, default: Any = N
         return raw
 
 
+# What reading a damaged or foreign log raises (a chunk that does not decompress, a record missing a field or
+# of another type); BudgetError is a ValueError as well and is passed on as it is.
+_LOG_ERRORS = (FileNotFoundError, msgspec.DecodeError, KeyError, TypeError, IndexError, ValueError)
+
+
 def load_run(path: Path) -> RunData:
     try:
-        summ = read_run_summary(path)
-    except FileNotFoundError:
-        raise BudgetError(f"{path}: no such file") from None
-    except NotMcapError as exc:
-        raise BudgetError(str(exc)) from None
+        return _load_run(path)
+    except BudgetError:
+        raise
+    except _LOG_ERRORS as exc:
+        raise BudgetError(log_error_text(path, exc)) from None
+
+
+def _load_run(path: Path) -> RunData:
+    summ = read_run_summary(path)
     meta = read_metadata(path)
     atts = read_attachments(path)
     if "schedule.toml" not in atts:
@@ -132,7 +149,7 @@ def load_run(path: Path) -> RunData:
     if period_ns <= 0:
         raise BudgetError(f"{path}: the log has no flight-software metadata (minor_period_ns)")
     tasks: dict[str, TaskData] = {}
-    frames: list[tuple[int, float, float, float, float, bool]] = []
+    frames: list[tuple[int, float, float, float, float, bool, bool]] = []
     raw: dict[str, list[bytes]] = {"/fsw/timing": [], "/fsw/frame": []}
     for topic, _t, data in iter_topic_data(path, raw):
         raw[topic].append(data)
@@ -151,6 +168,7 @@ def load_run(path: Path) -> RunData:
         td.wall.append(m["exec_wall_us"])
         td.cpu.append(m["exec_cpu_us"])
         td.target.append(m["exec_target_us"])
+        td.budgets.append(float(m["budget_us"]))
         if m.get("slice"):
             td.slices += 1
         else:
@@ -166,11 +184,12 @@ def load_run(path: Path) -> RunData:
                 m["target_utilisation_pct"],
                 m["lateness_us"],
                 bool(m["skipped"]),
+                bool(m.get("safe_mode")),
             )
         )
     for name, b in (_meta(meta, "fsw", "budgets_ns", {}) or {}).items():
         tasks.setdefault(name, TaskData(budget_us=b / 1000))
-    fa = np.array(frames, dtype=float).reshape(-1, 6)
+    fa = np.array(frames, dtype=float).reshape(-1, 7)
     summary = _meta(meta, "summary", "bus", None)
     bus = summary if isinstance(summary, dict) else {}
     slots = round(float(schedule.get("major_frame_s", 1.0)) * float(schedule["minor_frame_hz"]))
@@ -192,6 +211,7 @@ def load_run(path: Path) -> RunData:
         util_target=fa[:, 3],
         lateness_us=fa[:, 4],
         skipped=fa[:, 5].astype(bool),
+        safe_mode=fa[:, 6].astype(bool),
         bus=bus,
         complete=summ.complete,
         attachments=atts,
@@ -244,11 +264,15 @@ def _rate_groups(run: RunData, tolerance_us: float = 0.0) -> dict[str, dict[str,
         # a skipped frame slips the group when one of its tasks is released at that phase (tasks of a group
         # may sit at different slots: guidance and housekeeping at 1 Hz)
         phases = np.fromiter({r % n_frames for r in rel}, dtype=np.int64)
-        skipped_rel = int(np.isin(skipped % n_frames, phases).sum()) if rel else 0
+        skipped_at = skipped[np.isin(skipped % n_frames, phases)] if rel else skipped[:0]
+        skipped_rel = int(skipped_at.size)
+        # A release in a skipped frame is a release that did not run (the log has no activation for it): a slip
+        # is a release, so it counts among the releases as well.
+        releases = len(rel | {int(f) for f in skipped_at})
         out[f"{1e9 / p:g} Hz"] = {
             "period_ms": p / 1e6,
             "tasks": names,
-            "releases": len(rel),
+            "releases": releases,
             "late_releases": late_rel,
             "skipped_releases": skipped_rel,
             "slips": late_rel + skipped_rel,
@@ -256,15 +280,16 @@ def _rate_groups(run: RunData, tolerance_us: float = 0.0) -> dict[str, dict[str,
     return out
 
 
-def analysed_bounds(run: RunData) -> tuple[dict[str, float], str | None]:
-    """Analysed WCRT per message (µs) for the run's scenario, and why there is none (or None).
+def analysed_bounds(run: RunData) -> tuple[dict[str, float], str | None, dict[str, str]]:
+    """Analysed WCRT per message (µs) for the run's scenario, why there is none (or None), and per message
+    why its WCRT bounds nothing this run measured (realtime; a CPU loaded beyond the minor frames).
 
     From the log: its catalogue and the flight software's files (schedule, gains, missions) as they flew;
     the plant's data files come from the disk (the log does not hold them)."""
     if run.resolved is None:
-        return {}, "the log has no scenario.resolved.json attachment"
+        return {}, "the log has no scenario.resolved.json attachment", {}
     if "catalogue.dbc" not in run.attachments:
-        return {}, "the log has no catalogue.dbc attachment"
+        return {}, "the log has no catalogue.dbc attachment", {}
     import tempfile
 
     from bus.schema import ConfigError
@@ -277,41 +302,61 @@ def analysed_bounds(run: RunData) -> tuple[dict[str, float], str | None]:
             cat = recorded_catalogue(resolved, run.attachments, run.path)
             res = analyze_scenario(resolved, cat)
         except (ConfigError, ValueError, KeyError, OSError) as exc:
-            return {}, f"the CAN response-time analysis could not run: {exc}"
+            return {}, f"the CAN response-time analysis could not run: {exc}", {}
     bounds = {name: float(m["wcrt_us"]) for name, m in res["messages"].items() if m.get("wcrt_us") is not None}
-    return bounds, None
+    no_bound = {name: str(m["no_bound"]) for name, m in res["messages"].items() if m.get("no_bound")}
+    return bounds, None, no_bound
 
 
 def report(run: RunData, limits: dict[str, Any]) -> dict[str, Any]:
     clock = run.clock
     tolerance = late_tolerance_us(run, limits)
     tasks_out: dict[str, Any] = {}
+    key = {"target": "target_us", "cpu": "cpu_us", "wall": "wall_us"}[clock]
     for name, td in run.tasks.items():
         arrays = {k: np.asarray(getattr(td, k), dtype=float) for k in ("wall", "cpu", "target")}
         v = arrays[clock if clock in arrays else "cpu"]
-        mx = float(v.max()) if v.size else 0.0
-        margin = td.budget_us - mx
-        tasks_out[name] = {
+        # Each activation against the budget of its own record: a task in two activities has two budgets, and
+        # a BUD_* parameter changes it during the run.
+        b = np.asarray(td.budgets, dtype=float) if len(td.budgets) == v.size else np.full(v.size, td.budget_us)
+        margins = b - v
+        pos = b > 0
+        t_out: dict[str, Any] = {
             "activations": int(v.size),
             "slices": td.slices,
             "deadline_misses": td.deadline_misses,
             "safe_mode_skipped": td.safe_skipped,
-            "budget_us": td.budget_us,
+            # the largest when it varies (budget_range_us gives both ends)
+            "budget_us": float(b.max()) if v.size else td.budget_us,
+            "budget_range_us": [float(b.min()), float(b.max())] if v.size else [td.budget_us, td.budget_us],
             "wall_us": _stats(arrays["wall"]),
             "cpu_us": _stats(arrays["cpu"]),
             **({"target_us": _stats(arrays["target"])} if clock == "target" else {}),
-            "margin_us": round(margin, 3),
-            "margin_pct": round(100.0 * margin / td.budget_us, 2) if td.budget_us > 0 else None,
-            "overruns": int((v > td.budget_us).sum()),
+            # the tightest activation (budget - time); null when the task never ran
+            "margin_us": round(float(margins.min()), 3) if v.size else None,
+            "margin_pct": round(float((100.0 * margins[pos] / b[pos]).min()), 2) if pos.any() else None,
+            "overruns": int((v > b).sum()),
+            # on the onboard computer's clock, whatever the verdict clock (deterministic in lockstep)
+            "target_overruns": int((arrays["target"] > b).sum()),
         }
+        if v.size and b.min() != b.max():
+            # the default verdicts compare each budget's activations with that budget
+            t_out["per_budget"] = [
+                {"budget_us": float(x), "activations": int((b == x).sum()), key: _stats(v[b == x])}
+                for x in np.unique(b)
+            ]
+        tasks_out[name] = t_out
     util = {"target": run.util_target, "cpu": run.util_cpu, "wall": run.util_wall}[clock]
     ran = ~run.skipped
     u = util[ran]
     hist_edges = [0, 10, 20, 30, 40, 50, 60, 70, 80, 90, 100, math.inf]
     counts = np.histogram(u, bins=hist_edges)[0] if u.size else np.zeros(len(hist_edges) - 1)
+    safe = run.safe_mode if run.safe_mode is not None else np.zeros(run.frame.size, dtype=bool)
     frame_out: dict[str, Any] = {
         "frames": int(run.frame.size),
         "skipped": int(run.skipped.sum()),
+        "safe_mode": int(safe.sum()),  # frames run in safe mode
+        "target_utilisation_max_pct": round(float(run.util_target[ran].max()), 3) if ran.any() else None,
         "late": int(((run.lateness_us > tolerance) & ran).sum()),
         "late_tolerance_us": tolerance,
         "utilisation_pct": {
@@ -332,7 +377,8 @@ def report(run: RunData, limits: dict[str, Any]) -> dict[str, Any]:
             arr = {"target": td.target, "cpu": td.cpu, "wall": td.wall}[clock]
             for j, f in enumerate(td.frame):
                 if f == k:
-                    ran_in.append({"task": name, "exec_us": arr[j], "budget_us": td.budget_us})
+                    bj = td.budgets[j] if len(td.budgets) == len(td.frame) else td.budget_us
+                    ran_in.append({"task": name, "exec_us": arr[j], "budget_us": bj})
         frame_out["worst"] = {
             "frame": k,
             "t_s": round(k * run.period_us / 1e6, 6),
@@ -340,12 +386,18 @@ def report(run: RunData, limits: dict[str, Any]) -> dict[str, Any]:
             "utilisation_pct": round(float(util[i]), 3),
             "activations": ran_in,
         }
-    bounds, analysis_error = analysed_bounds(run)
+    bounds, analysis_error, no_bound = analysed_bounds(run)
     msgs_out: dict[str, Any] = {}
     for name, m in sorted((run.bus.get("messages") or {}).items()):
         lat = m.get("latency_us", {})
-        msgs_out[name] = {"frames": m.get("frames"), "latency_us": lat, "wcrt_us": bounds.get(name)}
-    verdicts = _verdicts(run, tasks_out, frame_out, msgs_out, limits)
+        msgs_out[name] = {
+            "frames": m.get("frames"),
+            "latency_us": lat,
+            "wcrt_us": bounds.get(name),
+            # why the analysed WCRT is no bound for this run (it is then not checked), or null
+            "wcrt_not_applied": no_bound.get(name) or (analysis_error if name not in bounds else None),
+        }
+    verdicts, not_checked = _verdicts(run, tasks_out, frame_out, msgs_out, limits)
     return {
         "file": str(run.path),
         "complete": run.complete,
@@ -363,19 +415,27 @@ def report(run: RunData, limits: dict[str, Any]) -> dict[str, Any]:
         "bus": {"load_pct": run.bus.get("load_pct"), "frames": run.bus.get("frames")},
         "messages": msgs_out,
         "verdicts": verdicts,
+        "not_checked": not_checked,  # limits that could not be checked on this run, each with the reason
         "passed": all(v["passed"] for v in verdicts),
     }
 
 
-def load_limits(path: Path | None, tasks: set[str], messages: set[str]) -> dict[str, Any]:
+def load_limits(
+    path: Path | None, tasks: set[str], messages: set[str], where_msgs: str = "measured by the hub"
+) -> dict[str, Any]:
+    """The limits file, checked against the run's tasks and messages (``where_msgs``: where those come from)."""
     if path is None:
         return {}
     try:
-        raw = tomllib.loads(path.read_text())
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise BudgetError(f"{path}: limits file not found") from None
     except tomllib.TOMLDecodeError as exc:
         raise BudgetError(f"{path}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise BudgetError(f"{path}: not a UTF-8 text file (byte {exc.start}): a limits file is TOML") from None
+    except OSError as exc:
+        raise BudgetError(f"{path}: cannot read the limits file: {exc.strerror or exc}") from None
     for key in raw:
         if key not in ("tasks", "messages", "frame", "bus"):
             raise BudgetError(f"{path}: unknown table [{key}] (known: tasks, messages, frame, bus)")
@@ -400,7 +460,7 @@ def load_limits(path: Path | None, tasks: set[str], messages: set[str]) -> dict[
             out["tasks"].setdefault(name, {})[k] = number(f"[tasks.{name}] {k}", v)
     for name, tab in raw.get("messages", {}).items():
         if name not in messages:
-            raise BudgetError(f"{path}: [messages.{name}]: no such message on the bus of this run")
+            raise BudgetError(f"{path}: [messages.{name}]: no such message on the bus of this run ({where_msgs})")
         if not isinstance(tab, dict) or set(tab) - {"latency_us"}:
             raise BudgetError(f"{path}: [messages.{name}]: the one limit is latency_us")
         out["messages"][name] = {"latency_us": number(f"[messages.{name}] latency_us", tab.get("latency_us"))}
@@ -420,10 +480,15 @@ def load_limits(path: Path | None, tasks: set[str], messages: set[str]) -> dict[
 
 def _verdicts(
     run: RunData, tasks: dict[str, Any], frame: dict[str, Any], msgs: dict[str, Any], limits: dict[str, Any]
-) -> list[dict[str, Any]]:
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """The verdicts checked, and those that could not be (each with the reason: no pass, no failure)."""
     clock = run.clock
     key = {"target": "target_us", "cpu": "cpu_us", "wall": "wall_us"}[clock]
+    # In lockstep the onboard computer's clock is simulated and deterministic, whatever the cost model (ideal:
+    # it takes no time, but an injected overrun takes its time): what it shows happened on the target.
+    onboard = run.mode != "realtime"
     out: list[dict[str, Any]] = []
+    skipped: list[dict[str, Any]] = []
 
     def add(kind: str, name: str, limit: str, value: float | None, bound: float, le: bool, source: str) -> None:
         passed = value is not None and (value <= bound if le else value >= bound)
@@ -440,25 +505,52 @@ def _verdicts(
             }
         )
 
+    def not_checked(kind: str, name: str, limit: str, bound: float | None, source: str, reason: str) -> None:
+        skipped.append(
+            {"kind": kind, "name": name, "limit": limit, "bound": bound, "source": source, "reason": reason}
+        )
+
     user_t = limits.get("tasks", {})
     for name, t in tasks.items():
-        lim = dict(user_t.get(name, {}))
+        user = dict(user_t.get(name, {}))
+        # target_overruns and deadline_misses are the onboard computer's facts: a limits file replaces each
+        # only by naming it
+        lim = {k: v for k, v in user.items() if k not in ONBOARD_LIMITS}
         src = "limits file" if lim else "schedule budget"
         if not lim:
             # On the emulated computer times are deterministic: the worst case must fit. Measured on this
             # host (no real-time OS, other processes on the cores) the rare spike is the host's, not the
             # task's: p99 must fit; max and overruns are reported, and a limits file can demand them.
             lim = {"max_us": t["budget_us"], "overruns": 0.0} if clock == "target" else {"p99_us": t["budget_us"]}
+        onboard_src = {}
+        if onboard:
+            if clock != "target":
+                onboard_src["target_overruns"] = "onboard computer (lockstep)"
+            onboard_src["deadline_misses"] = "onboard computer (lockstep)"
+        for k in ONBOARD_LIMITS:
+            if k in user:
+                onboard_src[k] = "limits file"
+        checks = [(k, bound, src) for k, bound in lim.items()]
+        checks += [(k, user.get(k, 0.0), s) for k, s in onboard_src.items()]
+        if t["activations"] == 0:
+            for k, bound, s in checks:
+                not_checked("task", name, k, bound, s, "no activations in the run")
+            continue
         st = t[key]
-        for k, bound in lim.items():
-            if k == "p99_us":
-                add("task", name, k, st["p99"], bound, True, src)
+        for k, bound, s in checks:
+            if k in ("p99_us", "max_us") and s == "schedule budget" and "per_budget" in t:
+                # a task whose budget varies (two activities, a BUD_* change): each budget's activations
+                for g in t["per_budget"]:
+                    stat = g[key]["p99" if k == "p99_us" else "max"]
+                    add("task", f"{name} (budget {g['budget_us']:g} µs)", k, stat, g["budget_us"], True, s)
+            elif k == "p99_us":
+                add("task", name, k, st["p99"], bound, True, s)
             elif k == "max_us":
-                add("task", name, k, st["max"], bound, True, src)
+                add("task", name, k, st["max"], bound, True, s)
             elif k == "margin_pct":
-                add("task", name, k, t["margin_pct"], bound, False, src)
-            elif k == "overruns":
-                add("task", name, k, float(t["overruns"]), bound, True, src)
+                add("task", name, k, t["margin_pct"], bound, False, s)
+            elif k in ("overruns", "target_overruns", "deadline_misses"):
+                add("task", name, k, float(t[k]), bound, True, s)
     fl = limits.get("frame", {})
     bound = fl.get("utilisation_pct", float(run.schedule.get("max_utilisation_pct", 100.0)))
     # the same reasoning as the tasks' defaults
@@ -472,6 +564,12 @@ def _verdicts(
         True,
         "limits file" if "utilisation_pct" in fl else "schedule",
     )
+    if onboard:
+        src = "onboard computer (lockstep)"
+        if clock != "target" and frame["target_utilisation_max_pct"] is not None:
+            add("frame", "minor frame", "target_utilisation_pct", frame["target_utilisation_max_pct"], bound, True, src)
+        add("frame", "minor frame", "skipped", float(frame["skipped"]), 0.0, True, src)
+        add("frame", "minor frame", "safe_mode", float(frame["safe_mode"]), 0.0, True, src)
     # the run itself: a gate must not pass a run that crashed or failed on the strength of what it did log
     out.append(_run_verdict("log", "complete", run.complete, "the log is unfinished (the run crashed)"))
     out.append(
@@ -487,13 +585,20 @@ def _verdicts(
     user_m = limits.get("messages", {})
     for name, m in msgs.items():
         if name in user_m:
-            b, src = user_m[name]["latency_us"], "limits file"
+            b = user_m[name]["latency_us"]
+            add("message", name, "latency_us", m["latency_us"].get("max"), b, True, "limits file")
+        elif m.get("wcrt_not_applied"):
+            # the analysis says its WCRT is no bound here: failing the run on it would be a false alarm, passing
+            # it a false assurance
+            not_checked("message", name, "latency_us", m.get("wcrt_us"), "analysed WCRT", m["wcrt_not_applied"])
         elif m.get("wcrt_us") is not None:
-            b, src = m["wcrt_us"], "analysed WCRT"
-        else:
-            continue
-        add("message", name, "latency_us", m["latency_us"].get("max"), b, True, src)
-    return out
+            add("message", name, "latency_us", m["latency_us"].get("max"), m["wcrt_us"], True, "analysed WCRT")
+    for name in sorted(set(user_m) - set(msgs)):
+        # a limit on a message of the catalogue whose latency the log does not give (an unfinished log has no
+        # summary; a message the run never sent)
+        why = "no latency measured: the log is unfinished" if not run.complete else "no latency measured in the run"
+        not_checked("message", name, "latency_us", user_m[name]["latency_us"], "limits file", why)
+    return out, skipped
 
 
 def _run_verdict(name: str, limit: str, passed: bool, why: str) -> dict[str, Any]:
@@ -527,9 +632,18 @@ def junit_xml(rep: dict[str, Any]) -> str:
             msg = _failure_text(v)
             body = f'<failure message={quoteattr(msg)} type="budget">{escape(msg)}</failure>'
         cases.append(f'  <testcase classname="fswemu.budget.{v["kind"]}" name={quoteattr(name)}>{body}</testcase>')
+    skipped = rep.get("not_checked", [])
+    for v in skipped:
+        # neither passed nor failed: JUnit's skipped, with the reason
+        name = f"{v['kind']}.{v['name']}.{v['limit']}"
+        msg = f"not checked: {v['reason']}"
+        cases.append(
+            f'  <testcase classname="fswemu.budget.{v["kind"]}" name={quoteattr(name)}>'
+            f"<skipped message={quoteattr(msg)}/></testcase>"
+        )
     head = (
         f'<?xml version="1.0" encoding="UTF-8"?>\n<testsuite name="fswemu budget" tests="{len(cases)}" '
-        f'failures="{fails}" errors="0">'
+        f'failures="{fails}" errors="0" skipped="{len(skipped)}">'
     )
     return "\n".join([head, *cases, "</testsuite>"]) + "\n"
 
@@ -551,15 +665,27 @@ def _text(rep: dict[str, Any]) -> str:
         f"  {'task':<14}{'activ.':>8}{'budget':>9}{'mean':>9}{'p99':>9}{'p99.9':>9}{'max':>9}{'margin':>9}"
         f"{'overruns':>9}   (µs, {clk})"
     )
+    def f(x: float | None) -> str:
+        return f"{x:9.1f}" if x is not None else f"{'-':>9}"
+
+    varying = []
     for name, t in rep["tasks"].items():
         s = t[key]
-
-        def f(x: float | None) -> str:
-            return f"{x:9.1f}" if x is not None else f"{'-':>9}"
-
+        lo, hi = t.get("budget_range_us") or (t["budget_us"], t["budget_us"])
+        if t["activations"] == 0:
+            lines.append(f"  {name:<14}{0:>8}{t['budget_us']:>9.0f}   no activations in the run")
+            continue
         lines.append(
             f"  {name:<14}{t['activations']:>8}{t['budget_us']:>9.0f}{f(s['mean'])}{f(s['p99'])}{f(s['p99_9'])}"
             f"{f(s['max'])}{f(t['margin_us'])}{t['overruns']:>9}"
+            + ("  *" if lo != hi else "")
+        )
+        if lo != hi:
+            varying.append(f"{name} {lo:g}-{hi:g} µs")
+    if varying:
+        lines.append(
+            f"  * budget varies between activations ({'; '.join(varying)}): the largest shown, each activation "
+            "checked against its own"
         )
     fr = rep["frame"]
     u = fr["utilisation_pct"]
@@ -585,16 +711,26 @@ def _text(rep: dict[str, Any]) -> str:
     for name, m in rep["messages"].items():
         lat = m["latency_us"]
         b = f"{m['wcrt_us']:.0f}" if m.get("wcrt_us") is not None else "-"
+        if m.get("wcrt_us") is not None and m.get("wcrt_not_applied"):
+            b += " (no bound here)"
         lines.append(
             f"    {name:<16} latency µs min {lat.get('min')}  p99 {lat.get('p99')}  max {lat.get('max')}  WCRT {b}"
         )
     failed = [v for v in rep["verdicts"] if not v["passed"]]
+    skipped = rep.get("not_checked", [])
     lines.append(
         f"  verdicts: {len(rep['verdicts']) - len(failed)} of {len(rep['verdicts'])} pass"
+        + (f", {len(skipped)} not checked" if skipped else "")
         + ("" if not failed else "; FAILED:")
     )
     for v in failed:
         lines.append(f"    {_failure_text(v)}")
+    # one line per reason: a realtime run leaves every message's WCRT unchecked for the same one
+    groups: dict[tuple[str, str, str], list[str]] = {}
+    for v in skipped:
+        groups.setdefault((v["kind"], f"{v['limit']} ({v['source']})", v["reason"]), []).append(v["name"])
+    for (kind, limit, reason), names in groups.items():
+        lines.append(f"    not checked: {kind} {', '.join(names)}: {limit}: {reason}")
     return "\n".join(lines)
 
 
@@ -633,7 +769,8 @@ def _pngs(run: RunData, rep: dict[str, Any], out: Path) -> list[Path]:
         v = np.asarray({"target": td.target, "cpu": td.cpu, "wall": td.wall}[clk], dtype=float)
         if v.size:
             ax.hist(v, bins=80, log=True)
-        ax.axvline(td.budget_us, color="r", lw=1.0, label="budget")
+        for i, b in enumerate(sorted(set(td.budgets) or {td.budget_us})):
+            ax.axvline(b, color="r", lw=1.0, label="budget" if i == 0 else None)
         ax.set_title(f"{name}: execution time ({clk}, µs)", fontsize=9)
         ax.legend(fontsize=8)
     fig.tight_layout()
@@ -643,12 +780,31 @@ def _pngs(run: RunData, rep: dict[str, Any], out: Path) -> list[Path]:
     return [p1, p2]
 
 
+def message_names(run: RunData) -> tuple[set[str], str]:
+    """The messages a limits file may name, and where they come from.
+
+    The hub's measurements (summary metadata) when the log has them; an unfinished log has no summary, so
+    the catalogue the run flew (its attachment): its limits are then reported as not checked, and the log's
+    unfinished state fails the verdict, rather than the limits file being called wrong."""
+    measured = set((run.bus.get("messages") or {}).keys())
+    if measured or run.complete or "catalogue.dbc" not in run.attachments:
+        return measured, "measured by the hub"
+    from bus.catalogue import CatalogueError, load_catalogue
+
+    try:
+        dbc = run.path.with_name(f"{run.path.name}:catalogue.dbc")  # errors name the attachment
+        cat = load_catalogue(dbc, text=run.attachments["catalogue.dbc"])
+    except CatalogueError:
+        return measured, "measured by the hub"
+    return {m.name for m in cat.messages}, "in the log's catalogue"
+
+
 def main_budget(mcap: str, limits: str | None, junit: str | None, as_json: bool, png: str | None) -> int:
     t0 = time.perf_counter()
     try:
         run = load_run(Path(mcap))
-        msgs = set((run.bus.get("messages") or {}).keys())
-        lim = load_limits(Path(limits) if limits else None, set(run.tasks), msgs)
+        msgs, where = message_names(run)
+        lim = load_limits(Path(limits) if limits else None, set(run.tasks), msgs, where)
         rep = report(run, lim)
     except BudgetError as exc:
         print(f"fswemu budget: {exc}", file=sys.stderr)

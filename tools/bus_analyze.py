@@ -6,9 +6,11 @@ The message set is the one a lockstep run actually queues (bus/analysis.py does 
 - the sensor messages of the plant's models, each at its catalogue period (with the scenario's
   ``[bus] periods_ms`` overrides), queued exactly at the tick: no jitter;
 - the outputs of the scheduled tasks. A task sends an output at most once per activation, so the
-  period is the shortest spacing of its activations in the schedule, or the catalogue period when
-  that is longer (ROBOT_DRIVE: every 50th activation of robot_joint); a task at a lower rate than
-  the catalogue period gives the task's period (housekeeping at 1 Hz). A resumable task may send
+  period is the shortest spacing of its activations in the schedule, whatever the catalogue period
+  says (a 1 kHz lateral_law sends ACCEL_CMD every 1 ms, not every 10); an output the task sends
+  every n-th activation only (DECIMATED_OUTPUTS: ROBOT_DRIVE, every ``drive_every``-th activation of
+  robot_joint) gets the smaller of the catalogue period and n activation spacings; a task at a lower
+  rate than the catalogue period gives the task's period (housekeeping at 1 Hz). A resumable task may send
   when a job finishes in any later frame, so its outputs are sporadic: one minor frame apart at
   least, one per release on average (the load and the deadline use that).
 
@@ -131,6 +133,24 @@ def _gap_frames(frames: Sequence[int], n: int) -> int:
     return min(min(b - a for a, b in pairwise(frames)), frames[0] + n - frames[-1])
 
 
+# Outputs a task sends every n-th activation only, and the task setting that is n. Output (flight_sw/executive/
+# task.py) does not say so itself; any other output is sent at every activation of its task.
+DECIMATED_OUTPUTS = {"ROBOT_DRIVE": "drive_every"}
+
+
+def _decimation(fsw: Any, message: str) -> int:
+    """How many activations of its task apart ``message`` is sent (1: at every one)."""
+    attr = DECIMATED_OUTPUTS.get(message)
+    if attr is None:
+        return 1
+    every = [
+        int(getattr(task, attr))
+        for task in fsw.tasks.values()
+        if any(o.message == message for o in task.outputs) and isinstance(getattr(task, attr, None), int)
+    ]
+    return max(1, min(every, default=1))
+
+
 def _scenario_traffic(resolved: dict[str, Any], catalogue: Catalogue) -> _Traffic:
     from flight_sw.config import build_flight_software
     from sim_plant.process import Plant
@@ -188,16 +208,24 @@ def _scenario_traffic(resolved: dict[str, Any], catalogue: Catalogue) -> _Traffi
         gap = _gap_frames(sorted(per_frame[name]), n_frames) * tick
         mean = round(1 / rate[name]) if rate[name] else gap
         period, load_period = gap, max(mean, gap)
-        if name not in sporadic and spec.period_ns > gap:
-            # Sent every n-th activation only (the catalogue period is the message's contract).
-            period, load_period = spec.period_ns, max(spec.period_ns, mean)
+        every = _decimation(fsw, name)
+        if name not in sporadic and every > 1 and spec.period_ns > gap:
+            # Sent every n-th activation only: the catalogue period where the task's setting honours it, the
+            # spacing of n activations where it is set to send more often. A task faster than the catalogue
+            # period without such a setting sends at every activation: the catalogue period is no bound then.
+            period = min(spec.period_ns, every * gap)
+            load_period = max(period, min(spec.period_ns, every * mean))
         n = max(per_frame[name].values())
         streams.append(_Stream(spec, "FSW", period, load_period, n, sends=tuple(at), sporadic=name in sporadic))
     done = catalogue.message("FRAME_DONE")
     streams.append(
         _Stream(done, "FSW", tick, tick, per_tick=True, sends=tuple((k, c) for k, c in enumerate(frame_cost)))
     )
-    injected = sum(inj.extra_ns * len(inj.frames) for inj in fsw.injections)
+    # An overrun injected after the run's last frame never happens in it, so it delays nothing.
+    n_ticks = int(resolved["run"].get("n_ticks") or 0)
+    injected = sum(
+        inj.extra_ns * sum(1 for f in inj.frames if not n_ticks or f < n_ticks) for inj in fsw.injections
+    )
     if cost_model != "ideal":
         unknown = cost_model != "table" or any(getattr(a, "cost_per_unit_ns", 0) for a in sched.activities)
         notes.append(
@@ -431,7 +459,9 @@ def _bisect_scale(ok: Callable[[float], bool], scale: float, lo: float) -> float
         hi *= 2
         if hi > scale * 2**20:
             return None
-    lo = max(min(lo, hi), hi / 2**30)
+    # The utilisation bound is a floor whatever the starting scale (a floor relative to hi, as there was, lies
+    # above the answer when the search starts high: --period-scale 1e9); hi / 2**30 only when there is none.
+    lo = min(lo, hi) if lo > 0 else hi / 2**30
     while hi - lo > 1e-4 * hi:
         mid = (lo + hi) / 2
         if ok(mid):
@@ -477,9 +507,26 @@ def _us(ns: int | None) -> float | None:
     return None if ns is None else round(ns / 1000, 3)
 
 
-def _message_dict(r: MessageResult, t: MessageTiming, cpu_unbounded: bool, rounds: _Rounds | None) -> dict[str, Any]:
+CPU_UNBOUNDED = "the onboard CPU's cost exceeds the minor frames: queuing time unbounded"
+
+
+def _message_dict(
+    r: MessageResult, t: MessageTiming, cpu_unbounded: bool, rounds: _Rounds | None, mode: str
+) -> dict[str, Any]:
     unbounded = cpu_unbounded and r.sender == "FSW"
     exact = rounds is not None and rounds.fits  # the lockstep figures hold only then
+    # Why wcrt_us bounds nothing the run measures (None: it does). In realtime the hub times packets in the
+    # order they arrive, and a packet queued earlier in simulation time can arrive after one queued later.
+    no_bound = None
+    if r.wcrt_ns is None:
+        no_bound = r.reason or "no finite response time"
+    elif unbounded:
+        no_bound = CPU_UNBOUNDED
+    elif cpu_unbounded:
+        # the plant's frames wait behind the flight software's, queued ever later and timed in arrival order
+        no_bound = "the onboard CPU's cost exceeds the minor frames: the hub times the late software frames first"
+    elif mode not in ("lockstep", "catalogue"):
+        no_bound = f"mode {mode}: frames are queued at the host's times and timed in arrival order (no bound)"
     return {
         "id": f"{r.can_id:#x}",
         "can_id": r.can_id,
@@ -503,7 +550,8 @@ def _message_dict(r: MessageResult, t: MessageTiming, cpu_unbounded: bool, round
         "instances": r.instances,
         "busy_period_us": _us(r.busy_period_ns),
         "schedulable": r.schedulable and not unbounded,
-        "reason": "the onboard CPU's cost exceeds the minor frames: queuing time unbounded" if unbounded else r.reason,
+        "reason": CPU_UNBOUNDED if unbounded else r.reason,
+        "no_bound": no_bound,
         "lockstep_wcrt_us": _us(rounds.response_ns.get(r.name)) if rounds is not None and exact else None,
         "lockstep_latency_us": _us(rounds.latency_ns.get(r.name)) if rounds is not None and exact else None,
     }
@@ -526,7 +574,9 @@ def analyze_traffic(
     o = _run(tr, scale=period_scale, **kw)
     rounds = _rounds(tr, o, br, dbr)
     by_name = {t.name: t for t in o.timings}
-    messages = {r.name: _message_dict(r, by_name[r.name], o.lateness is None, rounds) for r in o.analysis.results}
+    messages = {
+        r.name: _message_dict(r, by_name[r.name], o.lateness is None, rounds, tr.mode) for r in o.analysis.results
+    }
     notes = list(tr.notes)
     if rounds is not None and not rounds.fits:
         notes.append(

@@ -47,7 +47,9 @@ def _pcts(
 
 @dataclass
 class TaskStats:
-    budget_ns: int = 0
+    budget_ns: int = 0  # the last activation's
+    budget_lo_ns: int = 0  # and the range over the run: a task in two activities, or a budget changed from the ground
+    budget_hi_ns: int = 0
     activations: int = 0
     overruns: int = 0
     target_overruns: int = 0
@@ -99,6 +101,12 @@ class RunStats:
         self, name: str, wall_ns: int, cpu_ns: int, budget_ns: int, flags: int, target_ns: int = 0
     ) -> None:
         t = self.task(name)
+        if not t.budget_hi_ns:
+            t.budget_lo_ns = t.budget_hi_ns = budget_ns
+        elif budget_ns < t.budget_lo_ns:
+            t.budget_lo_ns = budget_ns
+        elif budget_ns > t.budget_hi_ns:
+            t.budget_hi_ns = budget_ns
         t.budget_ns = budget_ns
         if flags & ACT_SAFE_SKIPPED:
             t.safe_skipped += 1
@@ -182,6 +190,9 @@ class RunStats:
             if t.slices or t.deadline_misses or t.jobs != t.activations:
                 # A resumable activity: every slice above is one activation; these say how the jobs went.
                 tasks[name].update({"slices": t.slices, "jobs_completed": t.jobs, "deadline_misses": t.deadline_misses})
+            if t.budget_lo_ns != t.budget_hi_ns:
+                # overruns are each activation's against its own budget (the executive's flag); budget_us is the last
+                tasks[name]["budget_range_us"] = [t.budget_lo_ns / 1000, t.budget_hi_ns / 1000]
         util = array("q", self.frame_cpu if self.overrun_clock == "cpu" else self.frame_wall)
         period = self.period_ns or 1
         return {

@@ -63,6 +63,8 @@ class Run:
     ) -> None:
         """Each given limit must hold for ``task`` (on the budget report's clock)."""
         t = self.task(task)
+        if not t["activations"]:
+            raise AssertionError(f"{task} ({self.out}): no activations in the run, so no time to check")
         key = {"target": "target_us", "cpu": "cpu_us", "wall": "wall_us"}[self.budget["clock"]]
         stats = t[key]
         fails = []
@@ -105,8 +107,15 @@ def run_scenario(
     seed: int | None = None,
     timeout_s: float = 600.0,
 ) -> Run:
-    """``fswemu run SCENARIO --out OUT`` (in its own process group, bounded), then its budget report."""
-    out = Path(out)
+    """``fswemu run SCENARIO --out OUT`` (in its own process group, bounded), then its budget report.
+
+    Relative paths are the caller's (its working directory), as for any function; the run itself starts in
+    the repository. A relative ``scenario`` not found there is taken from the repository (``scenarios/all.toml``).
+    """
+    out = Path(out).resolve()
+    scenario = Path(scenario)
+    if not scenario.is_absolute():
+        scenario = scenario.resolve() if scenario.exists() or not (REPO / scenario).exists() else REPO / scenario
     argv = [sys.executable, "-m", "tools.cli", "run", str(scenario), "--out", str(out), "-q"]
     if duration_s is not None:
         argv += ["--duration", str(duration_s)]
