@@ -34,14 +34,15 @@ LEN = struct.Struct("<I")
 # type, frame, task index, t_sched, t_start, wall_ns, cpu_ns, target_ns, budget_ns, flags
 TIMING = struct.Struct("<IBIHqqqqqIB")
 # type, frame, t_sched, t_start, t_ready, wall_ns, cpu_ns, target_ns, activations, flags, last_seq, inputs
-FRAME = struct.Struct("<IBIqqqqqqHBIH")
+# (inputs is 32-bit: a babbling node puts far more than 65,535 frames into one minor frame)
+FRAME = struct.Struct("<IBIqqqqqqHBII")
 JSON_HEAD = struct.Struct("<IBq")  # length, type, t_ns; JSON body follows
 TRUTH_HEAD = struct.Struct("<IBBq")  # length, type, model index, t_ns; float64 values follow
 MAVLINK_HEAD = struct.Struct("<IBqB")  # length, type, t_ns, direction (MAV_TX / MAV_RX); the raw packet follows
 
 # The same layouts without the length prefix, for the reading side.
 TIMING_BODY = struct.Struct("<BIHqqqqqIB")
-FRAME_BODY = struct.Struct("<BIqqqqqqHBIH")
+FRAME_BODY = struct.Struct("<BIqqqqqqHBII")
 JSON_BODY = struct.Struct("<Bq")
 TRUTH_BODY = struct.Struct("<BBq")
 MAVLINK_BODY = struct.Struct("<BqB")

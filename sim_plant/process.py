@@ -101,6 +101,25 @@ def noise_free_sensor_messages(resolved: dict[str, Any]) -> dict[str, str]:
     return out
 
 
+def check_models(models: Any) -> list[str]:
+    """[plant] models as the plant can host them: at least one, each a known model, each once (a second
+    copy would send every sensor frame twice, and every second one would be refused as a repeat)."""
+    known = sorted(model_sections())
+    if not isinstance(models, list) or not models:
+        raise ConfigError(
+            f'[plant] models = {models!r}: give at least one model to host, e.g. models = ["aircraft"] '
+            f"(known: {', '.join(known)})"
+        )
+    seen: set[str] = set()
+    for name in models:
+        if not isinstance(name, str) or name not in known:
+            raise ConfigError(f"[plant] models: unknown model {name!r} (known: {', '.join(known)})")
+        if name in seen:
+            raise ConfigError(f"[plant] models = {models!r}: {name!r} is listed twice; a model is hosted once")
+        seen.add(name)
+    return list(models)
+
+
 def build_model(name: str, section: dict[str, Any], base: Path, seed_seq: np.random.SeedSequence) -> PlantModel:
     if name == "aircraft":
         from sim_plant.aircraft.model import SECTION as AIRCRAFT
@@ -143,9 +162,10 @@ class Plant:
         self.flush_ns = round(cfg["flush_ms"] * 1e6)
         self.catalogue = catalogue
         root = np.random.SeedSequence([int(run["seed"]), 0x504C414E])  # "PLAN": plant's own stream
-        streams = root.spawn(len(cfg["models"]))
+        names = check_models(cfg["models"])
+        streams = root.spawn(len(names))
         self.models: list[PlantModel] = [
-            build_model(name, resolved.get(name, {}), base, streams[i]) for i, name in enumerate(cfg["models"])
+            build_model(name, resolved.get(name, {}), base, streams[i]) for i, name in enumerate(names)
         ]
         self.states = [m.initial_state() for m in self.models]
         if cfg["max_step_ms"] is not None:

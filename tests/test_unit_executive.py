@@ -577,3 +577,49 @@ def test_resumable_budgets_count_in_every_frame_of_the_table() -> None:
         parse_schedule(raw, Path("t.toml"), "", ("a", "b"))
     raw["activity"][0]["resumable"] = False
     parse_schedule(raw, Path("t.toml"), "", ("a", "b"))  # released in frame 0 only: fits
+
+
+def frame_records(link: CaptureLink) -> list[tuple[Any, ...]]:
+    from bus.telemetry import FRAME_BODY, REC_FRAME
+
+    link.flush()
+    rr = RecordReader()
+    rr.feed(bytes(link.sent))
+    return [FRAME_BODY.unpack_from(rec) for rec in rr if rec[0] == REC_FRAME]
+
+
+def test_more_than_65535_frames_in_one_minor_frame_are_counted_in_its_record() -> None:
+    # A babbling node: two full packets of an unknown ID inside one minor frame, 131,070 frames.
+    rig = Rig()
+    babble_id = 0x7FE
+    assert CAT.lookup(babble_id, False) is None
+    header = PACKET_HEADER.pack(PKT_FRAMES, 9, 0xFFFF)
+    for p in range(2):
+        frames = b"".join(FRAME_HEADER.pack(RX, RX, p * 0xFFFF + i, babble_id, 0, 0, 9, 0) for i in range(0xFFFF))
+        assert rig.ex.inputs.ingest(header + frames) == 0xFFFF
+    rig.run(0)
+    rec = frame_records(rig.link)[-1]
+    assert rec[1] == 0  # the frame
+    assert rec[-1] == 2 * 0xFFFF  # inputs: every frame taken in, none lost to a 16-bit field
+    assert rig.ex.counters.unknown_id_frames == 2 * 0xFFFF
+
+
+def test_a_budget_change_from_the_ground_obeys_the_schedules_max_utilisation(tmp_path: Path) -> None:
+    from flight_sw.apps.registry import TASK_NAMES
+    from flight_sw.executive.schedule import load_schedule
+    from flight_sw.mavlink.params import ParamError, ParamTable
+
+    text = (REPO / "schedules" / "lateral.toml").read_text()
+    path = tmp_path / "lateral_80.toml"
+    path.write_text(text.replace("major_frame_s = 1.0\n", "major_frame_s = 1.0\nmax_utilisation_pct = 80\n", 1))
+    fsw = build_flight_software(RESOLVED, CAT)
+    ex = Executive(load_schedule(path, TASK_NAMES), fsw.tasks, CAT, fsw.config, lambda _f: None, TelemetryLink(None))
+    # frame 50 holds lateral_law, attitude_ref 500 µs and housekeeping 1000 µs: the limit is 8000 µs, not 10000
+    ex.set_budget("lateral_law", 6_500_000)
+    with pytest.raises(ValueError, match=r"minor frame 50 would hold 8500 µs of budgets, more than its 8000 µs \(80 %"):
+        ex.set_budget("lateral_law", 7_000_000)
+    assert ex.budget_ns("lateral_law") == 6_500_000
+    # the ground sees the refusal as any other (ParamError: a STATUSTEXT)
+    with pytest.raises(ParamError, match="max_utilisation_pct"):
+        ParamTable.collect(ex).set("BUD_LATERAL_LAW", 7000)
+    assert ex.budget_ns("lateral_law") == 6_500_000

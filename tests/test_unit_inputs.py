@@ -375,3 +375,55 @@ def test_error_frames_are_counted_not_decoded() -> None:
     tb.t.ingest(pkt)
     assert tb.counters.bus_errors == 1 and tb.counters.bus_off_events == 1 and tb.rx("SYNC") == NEVER
     assert [e[1] for e in tb.events] == ["bus_error", "bus_off"]
+
+
+# -- rolling counters against the cycle time (AIR_RATES: 10 ms) --------------------------------------
+
+PERIOD = 10 * MS
+
+
+def feed_at(tb: Table, frames: Sequence[tuple[int, int]]) -> None:
+    """AIR_RATES frames as (period number, counter): delivered at n cycle times (+0.2 ms)."""
+    for i, (n, c) in enumerate(frames):
+        tb.t.ingest(packet([(n * PERIOD + 200_000, i + 1, RATES.frame_id, rates(0.001 * i, 0.0, c))]))
+
+
+@pytest.mark.parametrize("dropped", [1, 14, 15, 16, 17, 20, 31, 32, 100])
+def test_a_run_of_dropped_frames_counts_every_one_however_the_counter_wrapped(dropped: int) -> None:
+    assert RATES.period_ns == PERIOD
+    tb = Table()
+    n_after = 4 + dropped
+    feed_at(tb, [(0, 0), (1, 1), (2, 2), (3, 3), (n_after, n_after & 0xF), (n_after + 1, (n_after + 1) & 0xF)])
+    assert tb.counters.lost_frames == dropped
+    assert tb.counters.duplicate_frames == 0  # the frame after the gap is fresh, and taken
+    assert tb.rx("AIR_RATES") == (n_after + 1) * PERIOD + 200_000
+    assert [e[1] for e in tb.events] == ["lost_frames"]
+    assert f"{dropped} frames lost" in tb.events[0][2]
+
+
+def test_a_sensor_resending_its_last_frame_every_period_is_a_repeat() -> None:
+    # The 'stale' fault: the same frame, counter and all, at the message's rate; then the counter goes on.
+    tb = Table()
+    feed_at(tb, [(0, 5), (1, 6), (2, 6), (3, 6), (4, 6), (5, 7)])
+    assert tb.counters.duplicate_frames == 3 and tb.counters.lost_frames == 0
+    assert tb.rx("AIR_RATES") == 5 * PERIOD + 200_000
+
+
+def test_a_counter_stepping_back_within_a_period_is_an_old_frame_refused() -> None:
+    tb = Table()
+    feed_at(tb, [(0, 5), (1, 6)])
+    tb.t.ingest(packet([(PERIOD + 300_000, 9, RATES.frame_id, rates(0.5, 0.0, 5))]))
+    assert tb.counters.duplicate_frames == 1 and tb.counters.lost_frames == 0
+    assert tb.rx("AIR_RATES") == PERIOD + 200_000
+    assert "stepped back 6 -> 5" in tb.events[-1][2]
+
+
+def test_counter_steps() -> None:
+    from flight_sw.executive.inputs import counter_steps
+
+    assert counter_steps(3, 3, 16 * PERIOD, PERIOD) == 16  # wrapped once: 15 lost, not a repeat
+    assert counter_steps(3, 3, PERIOD, PERIOD) == 0  # a repeat
+    assert counter_steps(3, 4, 17 * PERIOD + 400_000, PERIOD) == 17  # jitter does not move the count
+    assert counter_steps(3, 7, PERIOD, PERIOD) == 4  # the counter where the time is ambiguous
+    assert counter_steps(3, 3, 16 * PERIOD, 0) == 0  # event-driven: the counter alone
+    assert counter_steps(3, 5, -PERIOD, PERIOD) == 2  # time going backwards says nothing: the counter alone

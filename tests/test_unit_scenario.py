@@ -332,3 +332,54 @@ def test_frozen_payload_monitors_are_off_only_where_the_sensors_are_noise_free()
     assert note.startswith("[monitor] frozen_frames is off for AIR_RATES: [aircraft] noise_std of p and r = 0")
     off = load_scenario(lateral, ["aircraft.noise=false"])
     assert off.resolved["monitor"]["frozen_frames"] == {} and "AIR_RATES, AIR_DATA" in off.notes[0]
+
+
+# -- [plant] models ------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("value", "why"),
+    [
+        ('["aircraft", "aircraft"]', "'aircraft' is listed twice"),
+        ("[]", "give at least one model"),
+        ('["aircraft", "glider"]', "unknown model 'glider'"),
+    ],
+)
+def test_plant_models_must_be_known_distinct_and_not_empty(value: str, why: str) -> None:
+    msg = load_error(LATERAL, (f"plant.models={value}",))
+    assert "[plant] models" in msg and why in msg and "(set with --set plant.models)" in msg
+    assert "\n" not in msg
+
+
+def test_plant_models_in_the_file_are_checked(tmp_path: Path) -> None:
+    msg = load_error(scenario_file(tmp_path, '[plant]\nmodels = ["aircraft", "aircraft"]\n'))
+    assert "[plant] models" in msg and "listed twice" in msg
+
+
+# -- quoted keys in --set paths ------------------------------------------------------------------------
+
+
+def test_set_a_quoted_key_that_holds_a_dot() -> None:
+    sc = load_scenario(LATERAL, ('monitor.range."AIR_RATES.p"=[-1, 1]', "monitor.max_step.'AIR_DATA.a_y'=0.5"))
+    assert sc.resolved["monitor"]["range"]["AIR_RATES.p"] == [-1, 1]
+    assert sc.resolved["monitor"]["max_step"]["AIR_DATA.a_y"] == 0.5
+    cfg = build_flight_software(sc.resolved, load_catalogue()).config.monitor
+    assert cfg is not None
+
+
+def test_set_a_quoted_key_returns_its_parts_as_written() -> None:
+    raw = copy.deepcopy(RAW)
+    assert apply_set(raw, 'lateral_law."max_age_ms"=30') == 'lateral_law."max_age_ms"'
+    assert raw["lateral_law"]["max_age_ms"] == 30
+
+
+def test_set_an_unquoted_signal_reference_says_to_quote_it() -> None:
+    with pytest.raises(ConfigError, match=r"""hold a dot: quote the key, --set 'monitor.range."AIR_RATES.p"=\.\.\.'"""):
+        apply_set(copy.deepcopy(RAW), "monitor.range.AIR_RATES.p=[-1,1]")
+
+
+@pytest.mark.parametrize("key", ['monitor.range."AIR_RATES.p', 'monitor."range" x', '"a".'])
+def test_set_a_badly_quoted_key(key: str) -> None:
+    with pytest.raises(ConfigError, match="not a dotted key") as ei:
+        apply_set(copy.deepcopy(RAW), f"{key}=1")
+    assert "\n" not in str(ei.value)

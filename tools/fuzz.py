@@ -291,6 +291,7 @@ def _prepare_can(work: Path) -> Prepared:
     cat = load_catalogue()
     db: Any = cantools.database.load_file(str(DEFAULT_DBC))
     msgs = cat.messages
+    min_period_ns = min((m.period_ns for m in msgs if m.period_ns > 0 and not m.per_tick), default=0)
     flag_choices = (
         0,
         FLAG_EXTENDED,
@@ -414,22 +415,22 @@ def _prepare_can(work: Path) -> Prepared:
     # monitor added later counts into one of these, and stays consistent with the property).
     fixed = {"frames_received", "malformed_frames", "unknown_id_frames", "bad_length_frames", "lost_frames"}
 
-    def walk(pkt: bytes) -> tuple[list[tuple[int, int, int, int, int, bytes]], int, int]:
+    def walk(pkt: bytes) -> tuple[list[tuple[int, int, int, int, int, bytes, int]], int, int]:
         """The frames of a packet read straight from the wire format; (frames, count, torn/trailing)."""
         n = len(pkt)
         if n < PACKET_HEADER_SIZE:
             return [], 0, 1
         count = pkt[2] | (pkt[3] << 8)
         off = PACKET_HEADER_SIZE
-        out: list[tuple[int, int, int, int, int, bytes]] = []
+        out: list[tuple[int, int, int, int, int, bytes, int]] = []
         for _ in range(count):
             if off + FRAME_HEADER_SIZE > n:
                 return out, count, 1
-            t_ns, _tq, seq, can_id, flags, length, _sender, _r = FRAME_HEADER.unpack_from(pkt, off)
+            t_ns, tq, seq, can_id, flags, length, _sender, _r = FRAME_HEADER.unpack_from(pkt, off)
             off += FRAME_HEADER_SIZE
             if off + length > n:
                 return out, count, 1
-            out.append((t_ns, seq, can_id, flags, length, pkt[off : off + length]))
+            out.append((t_ns, seq, can_id, flags, length, pkt[off : off + length], tq))
             off += length
         return out, count, int(off != n)
 
@@ -437,6 +438,7 @@ def _prepare_can(work: Path) -> Prepared:
         counters = Counters()
         events: list[tuple[int, str, str, int | None]] = []
         table = new_table(counters, lambda lvl, k, text, t: events.append((lvl, k, text, t)), monitor_sel)
+        tq_lo = tq_hi = None  # the queue times seen so far: no gap between two frames is wider
         for pkt in packets:
             before = counters.as_dict()
             values = list(table.values)
@@ -454,7 +456,10 @@ def _prepare_can(work: Path) -> Prepared:
             _require(table.last_seq == (frames[-1][1] if frames else seq0), "last_seq is not the last frame's")
             good: dict[int, list[tuple[int, bytes]]] = {}
             unknown = bad_len = unknown_nd = bad_len_nd = 0
-            for t_ns, _seq, can_id, flags, length, data in frames:
+            for _f in frames:
+                tq_lo = _f[6] if tq_lo is None else min(tq_lo, _f[6])
+                tq_hi = _f[6] if tq_hi is None else max(tq_hi, _f[6])
+            for t_ns, _seq, can_id, flags, length, data, _tq in frames:
                 if flags & FLAG_ERROR:
                     # An error frame is the controller's report, never data, whatever its identifier says.
                     unknown_nd += 1
@@ -474,7 +479,11 @@ def _prepare_can(work: Path) -> Prepared:
             _require(bad_len <= d["bad_length_frames"] <= bad_len + bad_len_nd, f"bad_length_frames +{d}")
             malformed_min = d["unknown_id_frames"] + d["bad_length_frames"] + broken
             _require(d["malformed_frames"] >= malformed_min, f"malformed_frames +{d['malformed_frames']}")
-            _require(0 <= d["lost_frames"] <= 15 * len(frames), f"lost_frames +{d['lost_frames']}")
+            # The counter says up to 15 lost; the queue-time gap over the cycle time how often it wrapped
+            # (rounded: up to 8 periods more). No gap is wider than the queue times seen so far.
+            span = 0 if tq_lo is None or tq_hi is None else tq_hi - tq_lo
+            lost_max = len(frames) * (15 + 8 + (span // min_period_ns if min_period_ns else 0))
+            _require(0 <= d["lost_frames"] <= lost_max, f"lost_frames +{d['lost_frames']}")
             _require(all(v >= 0 for v in d.values()), f"a counter went down: {d}")
             # Values, times and counts move only for well-formed frames, and to what such a frame says.
             # on_frame also hears of frames an input monitor refused (they came; they are not believed).

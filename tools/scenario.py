@@ -24,7 +24,7 @@ from flight_sw.apps.registry import TASK_NAMES, task_sections
 from flight_sw.config import EXECUTIVE_SECTION, MONITOR_SECTION
 from flight_sw.executive.schedule import load_schedule
 from sim_plant.process import SECTION as PLANT_SECTION
-from sim_plant.process import model_sections, noise_free_sensor_messages
+from sim_plant.process import check_models, model_sections, noise_free_sensor_messages
 
 MODES = ("lockstep", "realtime")
 
@@ -103,6 +103,36 @@ def parse_value(text: str) -> Any:
         return text
 
 
+# [monitor] tables keyed by a signal reference, "MESSAGE.signal": the key holds a dot
+_SIGNAL_KEYED = ("range", "max_step")
+
+
+def key_parts(key: str) -> list[str]:
+    """The parts of a --set key: split at the dots, or, when it quotes a part, read as a TOML dotted key
+    (monitor.range."AIR_RATES.p": a key that holds a dot, TOML's own syntax)."""
+    if '"' not in key and "'" not in key:
+        parts = key.split(".")
+        if len(parts) > 3 and parts[0] == "monitor" and parts[1] in _SIGNAL_KEYED:
+            ref = ".".join(parts[2:])
+            raise ConfigError(
+                f"--set {key}: [monitor] {parts[1]} keys are signal references ({ref!r}) and hold a dot: "
+                f"quote the key, --set 'monitor.{parts[1]}.\"{ref}\"=...'"
+            )
+        return parts
+    try:
+        node: Any = tomllib.loads(f"{key} = 0")
+    except tomllib.TOMLDecodeError:
+        raise ConfigError(
+            f"--set {key}: not a dotted key; quote a part that holds a dot, as in TOML: "
+            "--set 'monitor.range.\"AIR_RATES.p\"=[-1, 1]'"
+        ) from None
+    parts = []
+    while isinstance(node, dict) and len(node) == 1:
+        k, node = next(iter(node.items()))
+        parts.append(k)
+    return parts
+
+
 def apply_set(raw: dict[str, Any], assignment: str) -> str:
     """Apply 'a.b.c=value' to the raw scenario; returns the dotted key (for error messages)."""
     key, sep, value = assignment.partition("=")
@@ -111,7 +141,7 @@ def apply_set(raw: dict[str, Any], assignment: str) -> str:
         raise ConfigError(f"--set {assignment!r}: expected KEY=VALUE, e.g. --set lateral_law.max_age_ms=30")
     if not key.isprintable():  # no key has one, and echoed as it is it would break the one-line error
         raise ConfigError(f"--set {key!r}: a key cannot hold a control character (a newline or a tab?)")
-    parts = key.split(".")
+    parts = key_parts(key)
     sections = known_sections()
     if parts[0] not in sections and parts[0] != "inject":
         raise ConfigError(f"--set {key}: unknown section {parts[0]!r}{suggest(parts[0], list(sections))}")
@@ -253,6 +283,8 @@ def resolve(raw: dict[str, Any], p: Path) -> dict[str, Any]:
     for name, fields in sections.items():
         if name not in ("scenario", "bus", "executive") and name in raw:
             validate_section(raw[name], fields, f"[{name}]")
+    if "plant" in raw:
+        check_models(validate_section(raw["plant"], PLANT_SECTION, "[plant]")["models"])
     scen = validate_section(raw.get("scenario", {}), SCENARIO_SECTION, "[scenario]")
     scen["name"] = scen["name"] or p.stem
     scen["file"] = str(p.resolve())

@@ -185,6 +185,8 @@ class Executive:
         self.task_names = list(schedule.tasks)
         self.inputs = InputTable(catalogue, self.counters, self._input_event, config.monitor)
         self.period_ns = schedule.minor_period_ns
+        # A budget changed from the ground obeys the same limit as the table at load time.
+        self.max_utilisation_pct = schedule.max_utilisation_pct
         self.next_frame = 0
         self.cpu_free_ns = 0
         self.safe_mode = False
@@ -613,16 +615,20 @@ class Executive:
         return max(s.activity.budget_ns for s in self._slots_by_activity.values() if s.activity.task == task)
 
     def set_budget(self, task: str, budget_ns: int) -> None:
-        """Change a task's budget (every activity of it); refused if a minor frame's budgets would exceed it."""
+        """Change a task's budget (every activity of it); refused if a minor frame's budgets would exceed the
+        schedule's max_utilisation_pct of the minor frame, as the table itself is at load time."""
         if budget_ns <= 0:
             raise ValueError(f"{task}: a budget must be positive")
+        pct = self.max_utilisation_pct
+        limit_ns = self.period_ns * pct / 100.0
         for k, frame in enumerate(self._cycle):
             # the schedule's own load-time rule: a resumable activity counts in every frame
             total = sum(budget_ns if s.activity.task == task else s.activity.budget_ns for s, _r in frame)
-            if total > self.period_ns:
+            if total > limit_ns:
                 raise ValueError(
                     f"minor frame {k} would hold {total / 1000:g} µs of budgets, more than its "
-                    f"{self.period_ns / 1000:g} µs"
+                    f"{limit_ns / 1000:g} µs ({pct:g} % of the {self.period_ns / 1000:g} µs minor frame, "
+                    "the schedule's max_utilisation_pct)"
                 )
         for s in self._slots_by_activity.values():
             if s.activity.task == task:

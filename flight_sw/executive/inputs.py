@@ -178,6 +178,20 @@ _REJECT = {
 }
 
 
+def counter_steps(prev: int, ctr: int, dt_ns: int, period_ns: int) -> int:
+    """How many sends of a message lie from the frame with rolling counter ``prev`` to this one with ``ctr``,
+    ``dt_ns`` later: 1 in sequence, n > 1 when n - 1 frames were lost, 0 a repeat, below 0 a step back.
+
+    The 4-bit counter alone cannot tell a repeat from 16 lost frames, nor one step from 17. The time gap
+    against the message's cycle time says how often the counter wrapped; the counter says the rest, so a
+    jittery or uncertain gap still gives the counter's answer unless it is 8 periods off. Without a cycle
+    time (event-driven messages) or a usable gap, the counter alone."""
+    d = (ctr - prev) & 0xF
+    if period_ns <= 0 or dt_ns < 0:
+        return d
+    return d + 16 * math.floor((dt_ns / period_ns - d) / 16 + 0.5)
+
+
 class InputTable:
     def __init__(
         self,
@@ -202,6 +216,10 @@ class InputTable:
         self._lengths: list[int] = [m.length for m in self.messages]
         self._decoders: list[Any] = [m.decode for m in self.messages]
         self._last_counter: list[int] = [-1] * n
+        self._counter_ns: list[int] = [NEVER] * n  # queue time of the last frame with a rolling counter (repeats too)
+        # The cycle time tells a repeat from a counter that wrapped; none for event-driven messages, nor
+        # for per-tick ones (their spacing is the lockstep tick, whatever the DBC says).
+        self._periods: list[int] = [0 if m.per_tick else m.period_ns for m in self.messages]
         self._complaints: dict[tuple[str, int], int] = {}
         self.last_seq = 0
         self.frames_since_mark = 0  # good frames taken in since the executive last ran a frame
@@ -268,6 +286,8 @@ class InputTable:
         rx_count = self.rx_count
         cidx = self._counter_idx
         last_counter = self._last_counter
+        counter_ns = self._counter_ns
+        periods = self._periods
         monitors = self._monitors
         got = 0
         for _ in range(count):
@@ -275,7 +295,7 @@ class InputTable:
                 c.malformed_frames += 1
                 self._complain("malformed_packet", 1, "packet ends inside a frame header")
                 break
-            t_ns, _tq, seq, can_id, flags, length, sender, _r = unpack(packet, off)
+            t_ns, tq, seq, can_id, flags, length, sender, _r = unpack(packet, off)
             off += FRAME_HEADER_SIZE
             if off + length > n:
                 c.malformed_frames += 1
@@ -320,18 +340,24 @@ class InputTable:
             if ci is not None:
                 ctr = int(vals[ci])
                 prev = last_counter[mi]
+                # Gaps in the sender's queue times, not in delivery: a frame the bus held up is late, not lost.
+                dt = tq - counter_ns[mi]
+                counter_ns[mi] = tq
                 if prev >= 0:
-                    gap = (ctr - prev - 1) & 0xF
-                    if ctr == prev:
+                    steps = counter_steps(prev, ctr, dt, periods[mi])
+                    if steps <= 0:
                         c.duplicate_frames += 1
-                        self._complain(
-                            "duplicate_frame", can_id, f"{messages[mi].name}: rolling counter repeated ({ctr})", t_ns
-                        )
+                        what = f"repeated ({ctr})" if steps == 0 else f"stepped back {prev} -> {ctr} (an old frame)"
+                        self._complain("duplicate_frame", can_id, f"{messages[mi].name}: rolling counter {what}", t_ns)
                         continue
-                    if gap:
-                        c.lost_frames += gap
+                    if steps > 1:
+                        c.lost_frames += steps - 1
                         self._complain(
-                            "lost_frames", can_id, f"{messages[mi].name}: rolling counter jumped {prev} -> {ctr}", t_ns
+                            "lost_frames",
+                            can_id,
+                            f"{messages[mi].name}: rolling counter jumped {prev} -> {ctr} "
+                            f"after {dt / 1e6:g} ms: {steps - 1} frames lost",
+                            t_ns,
                         )
                 last_counter[mi] = ctr
             mon = monitors[mi]
@@ -371,4 +397,4 @@ class InputTable:
             self._complain("bus_error", can_id, f"error frame on the bus (class {can_id:#x}, from node {sender})", t_ns)
 
 
-__all__ = ["NEVER", "InputBinding", "InputTable", "WireError"]
+__all__ = ["NEVER", "InputBinding", "InputTable", "WireError", "counter_steps"]

@@ -105,6 +105,7 @@ class Schedule:
     slots_per_major: int
     activities: tuple[Activity, ...]
     cycle: tuple[tuple[Activity, ...], ...]  # activities of each frame over the hyperperiod
+    max_utilisation_pct: float = 100.0  # what a budget changed at run time must obey as well
 
     @property
     def hyperperiod(self) -> int:
@@ -252,4 +253,4 @@ def parse_schedule(raw: dict[str, Any], p: Path, text: str, known: tuple[str, ..
                 f"{p}: minor frame {k} (slot {k % slots}): budgets sum to {total / 1000:g} µs ({parts}), more than "
                 f"{limit_ns / 1000:g} µs ({top['max_utilisation_pct']:g} % of the {minor_ns / 1000:g} µs minor frame)"
             )
-    return Schedule(p, text, hz, minor_ns, major_ns, slots, tuple(acts), cycle)
+    return Schedule(p, text, hz, minor_ns, major_ns, slots, tuple(acts), cycle, float(top["max_utilisation_pct"]))
