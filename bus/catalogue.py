@@ -12,6 +12,7 @@ out-of-range reading.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -22,6 +23,16 @@ import cantools
 import cantools.database
 
 DEFAULT_DBC = Path(__file__).with_name("catalogue.dbc")
+
+
+@functools.cache
+def builtin_handshake_ids() -> frozenset[int]:
+    """The built-in catalogue's CAN IDs of the lockstep handshake (SYNC, FRAME_DONE): what a hub started
+    without --handshake-ids keeps bus faults off (``fswemu hub``; a run with its own DBC says its own)."""
+    from bus.faults import HANDSHAKE_MESSAGES
+
+    cat = load_catalogue()
+    return frozenset(cat.message(m).frame_id for m in HANDSHAKE_MESSAGES)
 
 Encoder = Callable[[Sequence[float]], bytes]
 CounterEncoder = Callable[[Sequence[float], int], bytes]
@@ -259,6 +270,9 @@ def load_catalogue(
             period_ms = float(m.cycle_time or 0)
         if period_ms < 0 or not math.isfinite(period_ms):
             raise CatalogueError(f"{where}: period {period_ms} ms is not valid")
+        if period_ms > 0 and round(period_ms * 1e6) == 0:
+            # simulation time is integer ns: a period of 0 ns is "event-driven", and the message would never go out
+            raise CatalogueError(f"{where}: period {period_ms:g} ms is below 1 ns (0 ms: event-driven)")
         offset_ms = offsets.pop(m.name, None)
         where = f"[bus] offsets_ms.{m.name} = {offset_ms:g}" if offset_ms is not None else f"{p.name}: {m.name}"
         if offset_ms is None:

@@ -113,6 +113,13 @@ class Fault:
 # The longest simulated time a fault's times may name (about 116 days): simulation time is integer ns, and
 # a value past any run (1e300 s) is a typo, not a plan.
 MAX_FAULT_TIME_S = 1e7
+# sync_noise: the largest tick error. SYNC's tick is a 32-bit field, so a larger offset only wraps; and the
+# plant draws it as a 64-bit integer (1e300 would not fit).
+MAX_SYNC_SPREAD = 2**31
+# overrun: the most extra CPU per activation, 1 s. The executive burns it for real (lockstep too), and
+# fswemu run takes 60 s without a packet for a hung run (tools/run.py NO_PROGRESS_TIMEOUT_S); the bound also
+# stays below the stall warning ([monitor] stall_warn_s, 2 s), so an overrun reads as an overrun.
+MAX_OVERRUN_EXTRA_US = 1e6
 # time-like keys and their scale to seconds
 _TIME_KEYS = {"at_s": 1.0, "duration_s": 1.0, "delay_ms": 1e-3, "extra_us": 1e-6}
 
@@ -170,7 +177,14 @@ def parse_fault(
             if not isinstance(v, list) or any(isinstance(f, bool) or not isinstance(f, int) or f < 0 for f in v):
                 raise FaultError(f"{where}: frames = {v!r} must be a list of minor-frame indices")
         elif key in ("attempts", "id", "spread"):
-            if isinstance(v, bool) or not isinstance(v, int | float) or v != int(v) or v < 0:
+            # finite first: int() of inf or nan raises, and the user gets a traceback instead of the key
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, int | float)
+                or (isinstance(v, float) and not math.isfinite(v))
+                or v != int(v)
+                or v < 0
+            ):
                 raise FaultError(f"{where}: {key} = {v!r} must be a non-negative integer")
             v = int(v)
         elif key == "bias":
@@ -182,8 +196,13 @@ def parse_fault(
         raise FaultError(f"{where}: id = {params['id']:#x} is not a CAN identifier")
     if kind == "corrupt" and not 1 <= params["attempts"] <= 32:
         raise FaultError(f"{where}: attempts = {params['attempts']} must be 1..32 (failed attempts per frame)")
-    if kind == "sync_noise" and params["spread"] < 1:
-        raise FaultError(f"{where}: spread = {params['spread']} must be >= 1 tick")
+    if kind == "sync_noise" and not 1 <= params["spread"] <= MAX_SYNC_SPREAD:
+        raise FaultError(f"{where}: spread = {raw.get('spread')!r} must be 1..{MAX_SYNC_SPREAD} ticks")
+    if kind == "overrun" and params["extra_us"] > MAX_OVERRUN_EXTRA_US:
+        raise FaultError(
+            f"{where}: extra_us = {params['extra_us']:g} is more than {MAX_OVERRUN_EXTRA_US:g} µs "
+            "(the extra CPU is really burnt: a longer one looks like a hung run to the runner's watchdog)"
+        )
     msg = params.get("message")
     if msg is not None and messages is not None and msg not in messages:
         raise FaultError(f"{where}: message = {msg!r} is not in the catalogue")

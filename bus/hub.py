@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from bus.faults import OWNER, FaultError, parse_fault
-from bus.hubfaults import BusFaultEngine
+from bus.hubfaults import BusFaultEngine, check_babble
 from bus.model import BusModel
 from bus.wire import (
     FIRST_AUTO_NODE_ID,
@@ -83,10 +83,18 @@ class Hub:
         data_bitrate: int = 2_000_000,
         exit_when_empty: bool = False,
         log: Any = None,
-        handshake_ids: frozenset[int] = frozenset(),
+        handshake_ids: frozenset[int] | None = None,
     ) -> None:
         self.path = Path(path)
         self.model = BusModel(bitrate, data_bitrate)
+        if handshake_ids is None:
+            # whoever started this hub, bus faults must leave the lockstep handshake alone, or a bus_off of a node
+            # takes its FRAME_DONE (or SYNC) with it and the lockstep waits for ever; a run with another catalogue
+            # says its own IDs when it arms a fault (the inject request's handshake_ids)
+            from bus.catalogue import builtin_handshake_ids
+
+            handshake_ids = builtin_handshake_ids()
+        self._handshake_ids = handshake_ids
         self.faults = BusFaultEngine(self.model, handshake_ids)
         self.run_started = False  # a run's start broadcast went out, and its flight software or plant is on
         self.exit_when_empty = exit_when_empty
@@ -267,8 +275,14 @@ class Hub:
         raw = req.get("fault")
         if not isinstance(raw, dict):
             raise WireError("inject needs a 'fault' object")
+        hs = req.get("handshake_ids")
+        if hs is not None and (
+            not isinstance(hs, list) or any(isinstance(x, bool) or not isinstance(x, int) or x < 0 for x in hs)
+        ):
+            return {"op": "inject", "ok": False, "error": "inject: handshake_ids must be a list of CAN IDs"}
         try:
             fault = parse_fault(raw, "inject")
+            check_babble(self.model, fault, "inject")
         except FaultError as exc:
             return {"op": "inject", "ok": False, "error": str(exc)}
         owner = OWNER[fault.kind]
@@ -310,6 +324,8 @@ class Hub:
             if node_id is None:
                 known = ", ".join(sorted(names))
                 return {"op": "inject", "ok": False, "error": f"bus_off: no node {fault.params['node']!r} ({known})"}
+        if hs is not None:  # the run's own catalogue's SYNC and FRAME_DONE (another DBC may move them)
+            self.faults.handshake = frozenset(hs)
         # armed before the start (a scenario's faults): "at once" is the run's time 0, not the last run's end
         armed = self.faults.add(fault, key=key, node_id=node_id, now_ns=None if self.run_started else 0)
         return {"op": "inject", "ok": True, "owner": "hub", "at_s": (armed.fault.at_ns or 0) / 1e9}
@@ -537,6 +553,7 @@ class Hub:
         if c.name in RUN_NODES and not any(x.name in RUN_NODES for x in self._nodes):
             # the run is over: its faults end with it (the next run on this hub starts clean)
             self.faults.faults.clear()
+            self.faults.handshake = self._handshake_ids  # a run's own IDs were its own
             self.run_started = False
         if c.dropped:
             self._say(f"hub: monitor {c.name} fell behind; {c.dropped} frames were not delivered to it")
@@ -583,7 +600,7 @@ def run_hub(
     data_bitrate: int = 2_000_000,
     exit_when_empty: bool = False,
     ready_fd: int | None = None,
-    handshake_ids: frozenset[int] = frozenset(),
+    handshake_ids: frozenset[int] | None = None,
     on_ready: Callable[[], None] | None = None,
 ) -> int:
     """Serve until SIGTERM/SIGINT, a shutdown request, or (exit_when_empty) the last node leaving.
@@ -627,7 +644,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--handshake-ids",
         default="",
-        help="comma-separated CAN IDs of the lockstep handshake (SYNC, FRAME_DONE), which bus faults leave alone",
+        help="comma-separated CAN IDs of the lockstep handshake (SYNC, FRAME_DONE), which bus faults leave alone "
+        "(default: the built-in catalogue's)",
     )
     ap.add_argument("--ready-fd", type=int, default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
@@ -638,7 +656,7 @@ def main(argv: list[str] | None = None) -> int:
             data_bitrate=a.data_bitrate,
             exit_when_empty=a.exit_when_empty,
             ready_fd=a.ready_fd,
-            handshake_ids=frozenset(int(x, 0) for x in a.handshake_ids.split(",") if x.strip()),
+            handshake_ids=frozenset(int(x, 0) for x in a.handshake_ids.split(",") if x.strip()) or None,
         )
     except HubError as exc:
         print(f"fswemu hub: {exc}", file=sys.stderr)

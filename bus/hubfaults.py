@@ -24,7 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from bus.faults import Fault
+from bus.faults import Fault, FaultError
 from bus.model import BusModel
 from bus.wire import (
     FLAG_ERROR,
@@ -45,7 +45,7 @@ CAN_ERR_BUSOFF = 0x40
 CAN_ERR_RESTARTED = 0x100
 CAN_ERR_PROT_LOC_CRC_SEQ = 0x08
 BABBLER_NODE_ID = 15  # a fixed id (below the auto range) so babble frames have the same sender in every run
-MAX_BABBLE_FRAMES = 200_000
+MAX_BABBLE_FRAMES = 200_000  # the burst is built at once: a bound on the hub's memory (27 s at 1 Mbit/s)
 
 Rec = tuple[int, int, int, bytes]  # (tq_ns, can_id, flags, data)
 
@@ -74,6 +74,27 @@ class ArmedFault:
         if f.duration_ns == 0:
             return not self.ended and tq >= self.start_ns  # one occurrence: the first frame from at_s on
         return self.start_ns <= tq < self.end_ns
+
+
+def babble_frames(model: BusModel, fault: Fault) -> int:
+    """Back-to-back frames a babble of ``fault``'s duration puts on a bus of ``model``'s bit rate."""
+    cid = int(fault.params["id"])
+    d = model.duration_ns(8, FLAG_EXTENDED if cid > 0x7FF else 0)
+    return max(1, fault.duration_ns // d)
+
+
+def check_babble(model: BusModel, fault: Fault, where: str) -> None:
+    """Refuse a babble longer than the hub builds (MAX_BABBLE_FRAMES), rather than cutting it short unsaid."""
+    if fault.kind != "babble":
+        return
+    n = babble_frames(model, fault)
+    if n > MAX_BABBLE_FRAMES:
+        d = model.duration_ns(8, FLAG_EXTENDED if int(fault.params["id"]) > 0x7FF else 0)
+        longest = MAX_BABBLE_FRAMES * d / 1e9
+        raise FaultError(
+            f"{where}: duration_s = {fault.duration_ns / 1e9:g} is a babble of {n} frames; the hub builds at most "
+            f"{MAX_BABBLE_FRAMES} ({longest:g} s at {model.bitrate} bit/s)"
+        )
 
 
 def _key(can_id: int, flags: int) -> int:
@@ -201,7 +222,8 @@ class BusFaultEngine:
             cid = int(f.params["id"])
             flags = FLAG_EXTENDED if cid > 0x7FF else 0  # an identifier past 11 bits is a 29-bit frame's
             d = self.model.duration_ns(8, flags)
-            n = min(MAX_BABBLE_FRAMES, max(1, f.duration_ns // d))
+            # a safety net only: check_babble refuses a longer one before it is armed
+            n = min(MAX_BABBLE_FRAMES, babble_frames(self.model, f))
             recs = [(a.start_ns + i * d, cid, flags, bytes(8)) for i in range(n)]
             a.hits = n
             step = MAX_FRAMES_PER_PACKET  # a packet is one datagram of at most 64 KiB

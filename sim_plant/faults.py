@@ -38,6 +38,7 @@ class _Armed:
     rng: np.random.Generator
     started: bool = False
     ended: bool = False
+    end_logged: bool = False
     frozen: dict[str, tuple[float, ...]] = field(default_factory=dict)  # stuck: values at the start
 
     def covers(self, t_ns: int) -> bool:
@@ -54,6 +55,7 @@ class PlantFaults:
         self.seed = seed
         self.on_event = on_event
         self.armed: list[_Armed] = []
+        self._stall_ns = 0  # the plant_stall that fired last: its own duration, not the longest one's
         self._last_frame: dict[str, tuple[bytes, int]] = {}  # per message: last data sent and its counter
         self._messages = [m.name for m in catalogue.messages]
         self._signals = {m.name: [s.name for s in m.signals if s.name != "counter"] for m in catalogue.messages}
@@ -80,8 +82,9 @@ class PlantFaults:
             if not a.started and a.covers(t_ns):
                 a.started = True
                 self.on_event(2, f"injected_{f.kind}", f"injected {f.describe()}", t_ns)
-            elif a.started and not a.ended and f.duration_ns and not a.covers(t_ns):
-                a.ended = True
+            elif a.started and not a.end_logged and (a.ended or (f.duration_ns and not a.covers(t_ns))):
+                # a one-shot fault (or a stall) ended in the tick it hit: its end is logged at the next tick
+                a.ended = a.end_logged = True
                 self.on_event(2, "fault_end", f"fault over: {f.describe()}", t_ns)
 
     def begin_tick(self, t_ns: int) -> str:
@@ -91,11 +94,13 @@ class PlantFaults:
             k = a.fault.kind
             if k in ("plant_crash", "plant_stall") and a.started and not a.ended:
                 a.ended = True
+                self._stall_ns = a.fault.duration_ns
                 return "crash" if k == "plant_crash" else "stall"
         return ""
 
     def stall_s(self) -> float:
-        return max((a.fault.duration_ns / 1e9 for a in self.armed if a.fault.kind == "plant_stall"), default=0.0)
+        """Wall seconds the stall begin_tick just reported lasts."""
+        return self._stall_ns / 1e9
 
     def sync_tick(self, k: int, t_ns: int) -> int | None:
         """The tick number SYNC k carries (None: SYNC lost)."""

@@ -289,6 +289,14 @@ def test_negative_period_override() -> None:
         load_catalogue(period_overrides_ms={"AIR_RATES": -1.0})
 
 
+@pytest.mark.parametrize("period_ms", [4e-7, 1e-300])
+def test_a_period_below_one_nanosecond_is_refused_not_silently_event_driven(period_ms: float) -> None:
+    # simulation time is integer ns: it would round to 0 ns, which means event-driven: never sent
+    with pytest.raises(CatalogueError, match=r"^\[bus\] periods_ms.AIR_RATES: period .* ms is below 1 ns"):
+        load_catalogue(period_overrides_ms={"AIR_RATES": period_ms})
+    assert load_catalogue(period_overrides_ms={"AIR_RATES": 6e-7}).message("AIR_RATES").period_ns == 1
+
+
 def test_period_overrides_applied() -> None:
     cat = load_catalogue(period_overrides_ms={"AIR_RATES": 20, "FSW_HK_TIMING": 0.5})
     assert cat.message("AIR_RATES").period_ns == 20_000_000

@@ -741,3 +741,41 @@ def test_a_fault_is_refused_on_a_bus_without_a_run_and_ends_with_its_run(bus: Bu
     plant.close()
     control(other, "stats")  # a round trip: both leaves are handled
     assert bus.hub.faults.faults == [] and not bus.hub.run_started
+
+
+def test_a_hub_started_without_handshake_ids_keeps_bus_faults_off_the_built_in_handshake(bus: Bus) -> None:
+    # 'fswemu hub' passes none: a bus_off of a node must not take its FRAME_DONE (or SYNC) off the bus
+    from bus.catalogue import load_catalogue
+
+    cat = load_catalogue()
+    assert bus.hub.faults.handshake == {cat.message("SYNC").frame_id, cat.message("FRAME_DONE").frame_id}
+    tool = bus.node("fswemu-inject", role="monitor")
+    plant = bus.node("plant")
+    fsw = bus.node("fsw")
+    assert control(tool, "inject", fault={"kind": "bus_off", "node": "fsw", "at_s": 0.0, "duration_s": 1.0})["ok"]
+    control(fsw, "broadcast", message={"op": "start", "epoch_ns": 0})
+    fsw.send_packet(pack_frames(fsw.node_id, [frame(1000, cat.message("FRAME_DONE").frame_id), frame(1000, 0x300)]))
+    _n, got = recv_frames(plant)
+    assert [f.can_id for f in got] == [cat.message("FRAME_DONE").frame_id]  # the flight frame is lost, not the answer
+
+
+def test_an_inject_request_may_name_the_run_s_handshake_and_it_ends_with_the_run(bus: Bus) -> None:
+    default = bus.hub.faults.handshake
+    tool = bus.node("fswemu-inject", role="monitor")
+    plant = bus.node("plant")
+    bad = control(tool, "inject", fault={"kind": "sync_lost"}, handshake_ids="16")
+    assert not bad["ok"] and bad["error"] == "inject: handshake_ids must be a list of CAN IDs"
+    drop = {"kind": "drop", "message": "AIR_RATES"}
+    reply = control(tool, "inject", fault=drop, can_id=0x100, handshake_ids=[17, 2033])
+    assert reply["ok"] and bus.hub.faults.handshake == {17, 2033}
+    plant.close()
+    control(tool, "stats")  # a round trip: the leave is handled
+    assert bus.hub.faults.handshake == default
+
+
+def test_a_babble_longer_than_the_hub_builds_is_refused_not_cut(bus: Bus) -> None:
+    tool = bus.node("fswemu-inject", role="monitor")
+    bus.node("plant")
+    reply = control(tool, "inject", fault={"kind": "babble", "duration_s": 100.0})
+    assert not reply["ok"] and "duration_s = 100 is a babble of 740740 frames; the hub builds at most" in reply["error"]
+    assert control(tool, "inject", fault={"kind": "babble", "duration_s": 20.0})["ok"]

@@ -226,6 +226,8 @@ class CaseResult:
 
 
 def _run(out: Path, sets: Sequence[str], mode: str, duration_s: float) -> dict[str, Any]:
+    # the child runs in the repository (cwd=ROOT): a relative --out is the caller's, not the repository's
+    out = out.absolute()
     if out.exists():
         shutil.rmtree(out)
     cmd = [sys.executable, "-m", "tools.cli", "run", str(SCENARIO), "--duration", str(duration_s), "--out", str(out)]
@@ -345,19 +347,25 @@ def render_doc(results: Sequence[CaseResult]) -> str:
         "```",
         "",
         "At run time: `fswemu inject OUT_DIR drop --message AIR_RATES --duration 0.2` (OUT_DIR is the run's",
-        "`--out`; its run.json names the bus socket), or MAVLink `MAV_CMD_USER_1` (docs/mavlink.md). Without",
-        "`--at` the fault starts at once. Kind-specific keys: `attempts` (corrupt), `delay_ms` (delay), `id`",
-        "(babble; past 0x7FF a 29-bit frame's), `node` (bus_off), `signal`, `bias`, `sigma` (sensor faults),",
-        "`task`, `extra_us`, `frames`",
-        "(overrun), `spread` (sync_noise). Given OUT_DIR, inject first checks what only the run knows (its",
-        "schedule's tasks, the messages its plant sends, its end). Each fault is applied by the component",
-        "that owns what breaks: the",
-        "hub (bus), the plant (sensors, SYNC, itself) or the executive (overrun); the flight software is never",
-        "told, it has to notice. The owner logs `injected_<kind>` when the fault begins and `fault_end` after.",
-        "A fault belongs to a run: the hub refuses one when no run is on the bus (it would hit the next run",
-        "at a time of the last), or when its owner is not on the bus, or an `--at` already past; the faults",
-        "still armed when a run ends end with it. Times are bounded (at most 1e7 s), an ended run's",
-        "directory is refused by name.",
+        "`--out`; its run.json names the bus socket, its scenario the catalogue whose CAN IDs are hit), or",
+        "MAVLink `MAV_CMD_USER_1` (docs/mavlink.md). Without `--at` the fault starts at once. Kind-specific keys,",
+        "each also an inject flag (`delay_ms` is `--delay-ms`, `frames` is `--frames 300,301`): `attempts`",
+        "(corrupt, 1..32), `delay_ms` (delay), `id` (babble; past 0x7FF a 29-bit frame's), `node` (bus_off),",
+        "`signal`, `bias`, `sigma` (sensor faults), `task`, `extra_us` (at most 1e6 µs per activation: the extra",
+        "CPU is really burnt, and `fswemu run` takes a minute without progress for a hung run), `frames`",
+        "(overrun), `spread` (sync_noise, 1..2^31 ticks: SYNC's tick is a 32-bit field). A scenario's faults, and",
+        "inject's given OUT_DIR, are checked against what only the run knows, and refused (exit 2) when they",
+        "could not happen: the schedule's tasks; the messages its plant sends (SYNC's faults are `sync_lost` and",
+        "`sync_noise`); its end (a fault at or after it, or an overrun frame past the last: a `--duration`",
+        "shorter than a scenario's faults needs them moved); a plant fault's window must hold a tick of the plant",
+        "(a sensor fault's, a send of its message); a babble is at most the hub's burst of 200000 frames (27 s at",
+        "1 Mbit/s). Each fault is applied by the component that owns what breaks: the hub (bus), the plant",
+        "(sensors, SYNC, itself) or the executive (overrun); the flight software is never told, it has to notice.",
+        "The owner logs `injected_<kind>` when the fault begins and `fault_end` after (a one-shot fault or a",
+        "`plant_stall` of the plant: at its next tick; a `plant_crash` has none, the plant is gone). A fault",
+        "belongs to a run: the hub refuses one when no run is on the bus (it would hit the next run at a time of",
+        "the last), or when its owner is not on the bus, or an `--at` already past; the faults still armed when a",
+        "run ends end with it. Times are bounded (at most 1e7 s), an ended run's directory is refused by name.",
         "",
         "## The catalogue",
         "",
@@ -403,9 +411,10 @@ def render_doc(results: Sequence[CaseResult]) -> str:
         "bias case above uses a bias that leaves the range, and the review shows the smaller ones in the truth.",
         "",
         "Lockstep handshake: bus faults leave SYNC and FRAME_DONE alone (a real flight computer sends no",
-        "FRAME_DONE; SYNC is the plant's to lose with `sync_lost`/`sync_noise`). The plant does not wait for an",
-        "answer to a SYNC it lost or garbled, and takes any later FRAME_DONE as an answer, so no fault can",
-        "deadlock the lockstep.",
+        "FRAME_DONE; SYNC is the plant's to lose with `sync_lost`/`sync_noise`), on any hub: the one `fswemu run`",
+        "starts is given its catalogue's IDs, a hub started alone (`fswemu hub`) takes the built-in catalogue's,",
+        "and `fswemu inject OUT_DIR` sends its run's. The plant does not wait for an answer to a SYNC it lost or",
+        "garbled, and takes any later FRAME_DONE as an answer, so no fault can deadlock the lockstep.",
         "",
         "Replay (`fswemu replay`) reproduces every fault run bit for bit (tests/test_faults.py). For",
         "`bus_off` of the flight software, what it sent while its controller was off never reached the bus:",
@@ -445,7 +454,7 @@ def cmd_faults(a: argparse.Namespace) -> int:
         names = ", ".join(c.name for c in CASES)
         print(f"fswemu faults: --only {', '.join(unknown)}: no such case (cases: {names})", file=sys.stderr)
         return 2
-    results = run_catalogue(Path(a.out), a.only)
+    results = run_catalogue(Path(a.out).absolute(), a.only)  # relative to where the user is
     if a.doc:
         Path(a.doc).write_text(render_doc(results))
     if a.json:

@@ -14,9 +14,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bus.catalogue import load_catalogue
-from bus.faults import FAULT_KINDS, KIND_KEYS, OWNER, FaultError, parse_fault
+from bus.catalogue import Catalogue, CatalogueError, load_catalogue
+from bus.faults import FAULT_KINDS, HANDSHAKE_MESSAGES, KIND_KEYS, OWNER, Fault, FaultError, parse_fault
 from bus.node import BusConnectionError, BusNode
+from bus.schema import ConfigError
 from bus.wire import PKT_CONTROL, unpack_json
 
 FLOAT_KEYS = ("bias", "sigma", "delay_ms", "extra_us")
@@ -47,9 +48,28 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--extra-us", type=float, dest="extra_us", help="overrun: extra CPU per activation")
     p.add_argument("--spread", type=int, help="sync_noise: largest tick error (default 1000)")
     p.add_argument("--id", type=lambda s: int(s, 0), dest="babble_id", help="babble: CAN ID of the babble (0)")
-    p.add_argument("--dbc", help="catalogue the message names come from (default: the built-in one)")
+    p.add_argument(
+        "--frames",
+        type=_frame_list,
+        help="overrun: the minor frames it hits, comma-separated indices (e.g. 300,301; instead of --at/--duration)",
+    )
+    p.add_argument(
+        "--dbc",
+        help="catalogue the message names come from, for a bus socket CHANNEL (default: the built-in one; "
+        "a run's directory names its own)",
+    )
     p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the hub's answer")
     p.set_defaults(fn=cmd_inject)
+
+
+def _frame_list(text: str) -> list[int]:
+    try:
+        frames = [int(x, 0) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated minor-frame indices") from None
+    if not frames or any(n < 0 for n in frames):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated minor-frame indices (>= 0)")
+    return frames
 
 
 def resolve_channel(arg: str) -> str:
@@ -63,34 +83,101 @@ def resolve_channel(arg: str) -> str:
     return arg
 
 
-def check_against_run(raw: dict[str, Any], out: Path, where: str) -> None:
-    """What only the run knows, checked before the fault is sent (the owner would refuse it on its own, but
-    only in its log): the schedule's tasks, the messages its plant sends, the run's end."""
+def run_resolved(out: Path) -> dict[str, Any] | None:
+    """The resolved scenario of the run in ``out`` (None: an older run directory, or not ours)."""
     try:
         resolved = json.loads((out / "scenario.resolved.json").read_text())
     except (OSError, ValueError):
+        return None
+    return resolved if isinstance(resolved, dict) else None
+
+
+def run_catalogue(resolved: dict[str, Any]) -> Catalogue:
+    """The catalogue the run flies: its own DBC, periods and offsets (its CAN IDs, not the built-in ones)."""
+    from tools.scenario import scenario_catalogue
+
+    try:
+        cat: Catalogue = scenario_catalogue(resolved)
+    except CatalogueError as exc:
+        raise FaultError(f"the run's catalogue: {exc}") from None
+    return cat
+
+
+def check_against_run(raw: dict[str, Any], out: Path, where: str) -> None:
+    """What only the run knows, checked before the fault is sent (the owner would refuse it on its own, but
+    only in its log): the schedule's tasks, the messages its plant sends, the run's end and ticks."""
+    resolved = run_resolved(out)
+    if resolved is None:
         return  # an older run directory, or not ours: the hub and the owner still check
     from bus.schema import validate_section
     from flight_sw.apps.registry import TASK_NAMES
     from flight_sw.config import BUS_NODES, EXECUTIVE_SECTION
     from flight_sw.executive.schedule import load_schedule
-    from sim_plant.process import Plant
-    from tools.scenario import scenario_catalogue
 
-    cat = scenario_catalogue(resolved)
+    cat = run_catalogue(resolved)
     ex = validate_section(resolved.get("executive", {}), EXECUTIVE_SECTION, "[executive]")
     tasks = load_schedule(Path(resolved["scenario"]["dir"]) / ex["schedule"], TASK_NAMES).tasks
     messages = [m.name for m in cat.messages]
     signals = {m.name: [x.name for x in m.signals if x.name != "counter"] for m in cat.messages}
     f = parse_fault(raw, where, messages=messages, signals=signals, nodes=BUS_NODES, tasks=list(tasks))
-    msg = f.params.get("message")
-    if f.owner == "plant" and msg is not None:
-        sent = {sensor.spec.name for sensor in Plant(resolved, cat).sensors}
-        if msg not in sent:
-            raise FaultError(f"{where}: this run's plant does not send {msg} (it sends {', '.join(sorted(sent))})")
     end_s = float(resolved["run"]["duration_s"])
     if f.at_ns is not None and f.at_ns / 1e9 >= end_s:
         raise FaultError(f"{where}: --at {f.at_ns / 1e9:g} s is at or after the run's end ({end_s:g} s)")
+    try:
+        check_fault_in_run(f, resolved, cat, where)
+    except ConfigError as exc:  # the plant's sections, as the run validated them: not expected to fail
+        raise FaultError(str(exc)) from None
+
+
+def check_fault_in_run(f: Fault, resolved: dict[str, Any], catalogue: Catalogue, where: str) -> None:
+    """What only the run knows about a fault (FaultError naming ``where``): the messages its plant sends, its end,
+    its plant's ticks, its bit rate. A fault that fails here would be accepted and logged as injected while
+    nothing changes; the scenario's [[inject]] (checked by fswemu run, which knows the plant: the flight
+    software's own configuration does not) and ``fswemu inject OUT_DIR`` share these checks."""
+    from bus.hubfaults import check_babble
+    from bus.model import BusModel
+
+    run = resolved["run"]
+    end_ns = round(float(run["duration_s"]) * 1e9)
+    tick_ns = int(run["tick_ns"])
+    if f.at_ns is not None and f.at_ns >= end_ns:
+        raise FaultError(
+            f"{where}: at_s = {f.at_ns / 1e9:g} is at or after the run's end ({end_ns / 1e9:g} s): it would never "
+            "happen (a shorter --duration than the scenario's faults?)"
+        )
+    late = [n for n in f.params.get("frames") or () if n >= int(run["n_ticks"])]
+    if late:
+        raise FaultError(
+            f"{where}: frames = {late[0]} is at or after the run's end ({int(run['n_ticks'])} minor frames, "
+            f"{end_ns / 1e9:g} s)"
+        )
+    msg = f.params.get("message")
+    spec = None
+    if f.owner == "plant" and msg is not None:
+        from sim_plant.process import Plant
+
+        sensors = {x.spec.name: x.spec for x in Plant(resolved, catalogue).sensors}
+        if msg == "SYNC":
+            raise FaultError(f"{where}: message = 'SYNC' is the lockstep's time, not a sensor (sync_lost, sync_noise)")
+        if msg not in sensors:
+            raise FaultError(f"{where}: this run's plant does not send {msg} (it sends {', '.join(sorted(sensors))})")
+        spec = sensors[str(msg)]
+    if f.owner == "plant" and f.at_ns is not None and f.duration_ns > 0:
+        # a plant fault acts at the plant's ticks (a sensor fault: at its message's sends); a window without one
+        # would be accepted and do nothing, not even log
+        first = -(-f.at_ns // tick_ns) * tick_ns
+        if spec is not None and spec.period_ns and not spec.per_tick:
+            first = spec.offset_ns + max(0, -(-(f.at_ns - spec.offset_ns) // spec.period_ns)) * spec.period_ns
+        if first >= f.at_ns + f.duration_ns:
+            every = spec.period_ns if spec is not None and spec.period_ns and not spec.per_tick else tick_ns
+            sent = f"{msg} is sent" if every != tick_ns else "the plant ticks"
+            raise FaultError(
+                f"{where}: the window at_s = {f.at_ns / 1e9:g}, duration_s = {f.duration_ns / 1e9:g} holds no "
+                f"instant the fault can act at ({sent} every {every / 1e6:g} ms; the next is {first / 1e9:g} s)"
+            )
+    if f.kind == "babble":
+        bus = resolved["bus"]
+        check_babble(BusModel(int(bus["bitrate"]), int(bus["data_bitrate"])), f, where)
 
 
 def fault_table(a: argparse.Namespace) -> dict[str, Any]:
@@ -98,7 +185,7 @@ def fault_table(a: argparse.Namespace) -> dict[str, Any]:
     if a.at_s is not None:
         raw["at_s"] = a.at_s
     own = KIND_KEYS[a.kind]
-    for key in (*NAME_KEYS, *FLOAT_KEYS, *INT_KEYS):
+    for key in (*NAME_KEYS, *FLOAT_KEYS, *INT_KEYS, "frames"):
         v = getattr(a, key, None)
         if v is None:
             continue
@@ -115,7 +202,13 @@ def fault_table(a: argparse.Namespace) -> dict[str, Any]:
 def cmd_inject(a: argparse.Namespace) -> int:
     try:
         raw = fault_table(a)
-        cat = load_catalogue(a.dbc)
+        resolved = run_resolved(Path(a.channel)) if Path(a.channel).is_dir() else None
+        if resolved is not None:
+            if a.dbc is not None:
+                raise FaultError(f"--dbc: {a.channel} is a run's directory, and the run has its own catalogue")
+            cat = run_catalogue(resolved)  # the run's CAN IDs: a DBC of its own may have moved them
+        else:
+            cat = load_catalogue(a.dbc)
         messages = [m.name for m in cat.messages]
         signals = {m.name: [s.name for s in m.signals if s.name != "counter"] for m in cat.messages}
         fault = parse_fault(raw, f"fswemu inject {a.kind}", messages=messages, signals=signals)
@@ -130,6 +223,10 @@ def cmd_inject(a: argparse.Namespace) -> int:
         print(f"fswemu inject: {exc}", file=sys.stderr)
         return 2
     req: dict[str, Any] = {"fault": raw, "id": "inject"}
+    if resolved is not None or a.dbc is not None:
+        # the hub keeps bus faults off the lockstep handshake: the run's catalogue's IDs for it (a bare socket
+        # and the built-in catalogue say nothing, so as not to undo the IDs the hub was started with)
+        req["handshake_ids"] = [cat.message(m).frame_id for m in HANDSHAKE_MESSAGES if m in cat.by_name]
     msg = fault.params.get("message")
     if msg is not None:
         spec = cat.message(str(msg))
