@@ -59,7 +59,11 @@ def test_committed_gains_files_are_the_tools_output(tmp_path: Path, ratio: float
     assert r.returncode == 0, r.stderr
     fresh = json.loads(out.read_text())
     committed = json.loads((REPO / "gains" / design_file(ratio)).read_text())
-    assert np.max(np.abs(np.array(fresh["G"]) - np.array(committed["G"]))) < 1e-9
+    # Equal to the optimiser's precision, not bit for bit: BFGS stops at a scaled gradient of 1e-10, and where
+    # inside that the minimum lands depends on the BLAS kernels numpy's OpenBLAS picks for the CPU. The files
+    # were made with its SkylakeX kernels (OPENBLAS_CORETYPE=SkylakeX reproduces them exactly); its Haswell
+    # and Zen kernels end 4.6e-9 (this one) and 1.9e-9 (rho 1e5) away, out of gains of 5.2 and 1.5.
+    assert np.max(np.abs(np.array(fresh["G"]) - np.array(committed["G"]))) < 1e-7
     assert committed["N"] == fresh["N"] and committed["rho_g"] == fresh["rho_g"]
 
 
