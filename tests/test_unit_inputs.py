@@ -427,3 +427,16 @@ def test_counter_steps() -> None:
     assert counter_steps(3, 7, PERIOD, PERIOD) == 4  # the counter where the time is ambiguous
     assert counter_steps(3, 3, 16 * PERIOD, 0) == 0  # event-driven: the counter alone
     assert counter_steps(3, 5, -PERIOD, PERIOD) == 2  # time going backwards says nothing: the counter alone
+
+
+def test_a_controllers_own_report_does_not_move_the_bus_sequence_mark() -> None:
+    # bus-off / restarted reach only the node, with no bus sequence number: a realtime frame's last_seq must stay
+    # the last bus frame's, or a replay feeds that frame none of the bus frames it took in (found on bus_off runs)
+    from bus.hubfaults import CAN_ERR_RESTARTED
+
+    tb = Table()
+    tb.t.ingest(packet([(10 * MS, 854, RATES.frame_id, rates(0.1, 0.2, 0)), (10 * MS, 855, DATA.frame_id,
+                                                                             DATA.encode_c((0.5, 0.01), 0))]))
+    tb.t.ingest(packet([(11 * MS, 0, CAN_ERR_RESTARTED, bytes(8), FLAG_ERROR)], sender=0))
+    assert tb.t.last_seq == 855
+    assert tb.counters.frames_received == 3

@@ -453,7 +453,9 @@ def _prepare_can(work: Path) -> Prepared:
             _require(got == len(frames), f"ingest returned {got}, the packet holds {len(frames)} whole frames")
             _require(d["frames_received"] == len(frames), f"frames_received +{d['frames_received']}")
             _require(table.frames_since_mark - mark0 == len(frames), "frames_since_mark")
-            _require(table.last_seq == (frames[-1][1] if frames else seq0), "last_seq is not the last frame's")
+            # the last frame's, a controller's own report (an error frame without a bus sequence number) aside
+            on_bus = [f for f in frames if f[1] or not f[3] & FLAG_ERROR]
+            _require(table.last_seq == (on_bus[-1][1] if on_bus else seq0), "last_seq is not the last frame's")
             good: dict[int, list[tuple[int, bytes]]] = {}
             unknown = bad_len = unknown_nd = bad_len_nd = 0
             for _f in frames:

@@ -305,7 +305,10 @@ class InputTable:
             off += length
             got += 1
             c.frames_received += 1
-            self.last_seq = seq
+            if seq or not flags & FLAG_ERROR:
+                # The controller's own report (bus-off, restarted) is not on the wire and has no bus sequence
+                # number (0): it must not move the mark a replay feeds a realtime frame's inputs up to.
+                self.last_seq = seq
             if flags & FLAG_ERROR:
                 self._error_frame(can_id, sender, t_ns)
                 continue
