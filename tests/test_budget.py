@@ -507,3 +507,12 @@ def test_an_unfinished_log_with_a_message_limit_is_unfinished_not_bad_input(tmp_
     limits.write_text("[messages.SYNK]\nlatency_us = 500\n")
     r = fswemu("budget", str(cut), "--limits", str(limits), timeout=120)
     assert r.returncode == 2 and "[messages.SYNK]: no such message" in r.stderr
+
+
+def test_the_measured_cost_model_gets_no_onboard_default_gate(tmp_path: Path) -> None:
+    # measured scales this host's CPU time: its 'onboard' clock carries host noise, so the deterministic
+    # defaults (target overruns, deadline misses, skipped frames, safe mode) would fail on noise
+    mcap, _s = _lateral_budget(tmp_path, REPO / "scenarios" / "lateral.toml", "executive.cost_model=measured")
+    _rc, rep = _budget(mcap)
+    sources = {v["source"] for v in rep["verdicts"]}  # type: ignore[attr-defined]
+    assert sources and not any("onboard computer" in s for s in sources)

@@ -575,6 +575,8 @@ def test_what_a_replay_cannot_change_is_refused_by_key(lateral_log: Path, realti
         ('inject=[{kind="drop", at_s=1, duration_s=0.2, message="AIR_RATES"}]', "a drop fault is the hub's"),
         ('inject=[{kind="stale", at_s=1, duration_s=0.2, message="AIR_RATES"}]', "a stale fault is the plant's"),
         ("aircraft.noise=false", "[aircraft] is the plant model's"),
+        ('"aircraft".noise=false', "[aircraft] is the plant model's"),  # a quoted key is the same key
+        ('"scenario".duration_s=1.0', "[scenario]"),
         ("robot.tip_noise_m=0", "[robot] tip_noise_m is the plant model's"),
         ("bus.bitrate=500000", "[bus] bitrate is the recording's"),
         ("bus.data_bitrate=4000000", "[bus] data_bitrate is the recording's"),

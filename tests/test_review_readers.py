@@ -285,3 +285,22 @@ def test_diff_flags_a_partial_overlap(runs: dict[str, Path], tmp_path: Path) -> 
     assert "PARTIAL OVERLAP" in (tmp_path / "d.html").read_text()
     same = json.loads(fswemu("diff", str(runs["drop"]), str(runs["drop"]), "--json").stdout)["span"]
     assert same["partial"] is False
+
+
+def test_counts_do_not_fall_to_one_when_the_last_counters_snapshot_is_older_than_the_anomalies(
+    runs: dict[str, Path],
+) -> None:
+    # A killed run's log ends without the final counters record: the last snapshot may predate the anomalies,
+    # and must not overrule what the events and the timing records saw (it did: every count became 1).
+    full = rv.load(runs["drop"])
+    want = rv.review(full, None)[0]["anomaly_counts"]
+    cut = rv.load(runs["drop"])
+    snaps = cut["records"]["/fsw/counters"]
+    assert len(snaps) > 1
+    cut["records"]["/fsw/counters"] = [s for s in snaps if s is not snaps[-1] and _snap_t(s) < 1e9]
+    got = rv.review(cut, None)[0]["anomaly_counts"]
+    assert want["barrier_miss"] > 1 and got["barrier_miss"] == want["barrier_miss"]
+
+
+def _snap_t(s: Any) -> float:
+    return float(s.get("t_ns", 0)) if isinstance(s, dict) else 0.0

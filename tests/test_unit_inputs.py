@@ -389,16 +389,19 @@ def feed_at(tb: Table, frames: Sequence[tuple[int, int]]) -> None:
 
 
 @pytest.mark.parametrize("dropped", [1, 14, 15, 16, 17, 20, 31, 32, 100])
-def test_a_run_of_dropped_frames_counts_every_one_however_the_counter_wrapped(dropped: int) -> None:
+def test_dropped_frames_are_counted_by_the_counter_and_the_frame_after_them_is_taken(dropped: int) -> None:
     assert RATES.period_ns == PERIOD
     tb = Table()
     n_after = 4 + dropped
     feed_at(tb, [(0, 0), (1, 1), (2, 2), (3, 3), (n_after, n_after & 0xF), (n_after + 1, (n_after + 1) & 0xF)])
-    assert tb.counters.lost_frames == dropped
-    assert tb.counters.duplicate_frames == 0  # the frame after the gap is fresh, and taken
+    # the counter sees the gap modulo 16; where it says "repeat" (15, 31 dropped), the time gap says it wrapped
+    lost = dropped if dropped % 16 == 15 else dropped % 16
+    assert tb.counters.lost_frames == lost
+    assert tb.counters.duplicate_frames == 0  # the frame after the gap is fresh, and taken (15 used to be refused)
     assert tb.rx("AIR_RATES") == (n_after + 1) * PERIOD + 200_000
-    assert [e[1] for e in tb.events] == ["lost_frames"]
-    assert f"{dropped} frames lost" in tb.events[0][2]
+    assert [e[1] for e in tb.events] == (["lost_frames"] if lost else [])
+    if lost:
+        assert f"{lost} frames lost" in tb.events[0][2]
 
 
 def test_a_sensor_resending_its_last_frame_every_period_is_a_repeat() -> None:
@@ -409,22 +412,22 @@ def test_a_sensor_resending_its_last_frame_every_period_is_a_repeat() -> None:
     assert tb.rx("AIR_RATES") == 5 * PERIOD + 200_000
 
 
-def test_a_counter_stepping_back_within_a_period_is_an_old_frame_refused() -> None:
+def test_a_sender_that_paused_lost_nothing() -> None:
+    # A stalled plant (realtime) or a frame the bus held up: a long gap, the counter one step on. Nothing was lost.
     tb = Table()
-    feed_at(tb, [(0, 5), (1, 6)])
-    tb.t.ingest(packet([(PERIOD + 300_000, 9, RATES.frame_id, rates(0.5, 0.0, 5))]))
-    assert tb.counters.duplicate_frames == 1 and tb.counters.lost_frames == 0
-    assert tb.rx("AIR_RATES") == PERIOD + 200_000
-    assert "stepped back 6 -> 5" in tb.events[-1][2]
+    feed_at(tb, [(0, 5), (1, 6), (31, 7), (32, 8)])
+    assert tb.counters.lost_frames == 0 and tb.counters.duplicate_frames == 0 and tb.events == []
 
 
 def test_counter_steps() -> None:
     from flight_sw.executive.inputs import counter_steps
 
     assert counter_steps(3, 3, 16 * PERIOD, PERIOD) == 16  # wrapped once: 15 lost, not a repeat
+    assert counter_steps(3, 3, 32 * PERIOD, PERIOD) == 32  # twice
     assert counter_steps(3, 3, PERIOD, PERIOD) == 0  # a repeat
-    assert counter_steps(3, 4, 17 * PERIOD + 400_000, PERIOD) == 17  # jitter does not move the count
-    assert counter_steps(3, 7, PERIOD, PERIOD) == 4  # the counter where the time is ambiguous
+    assert counter_steps(3, 3, 7 * PERIOD, PERIOD) == 0  # a repeat a while later is still one
+    assert counter_steps(3, 4, 30 * PERIOD, PERIOD) == 1  # a sender that paused: the counter, not the clock
+    assert counter_steps(3, 7, PERIOD, PERIOD) == 4  # the counter
     assert counter_steps(3, 3, 16 * PERIOD, 0) == 0  # event-driven: the counter alone
     assert counter_steps(3, 5, -PERIOD, PERIOD) == 2  # time going backwards says nothing: the counter alone
 

@@ -27,8 +27,8 @@ clock (thread CPU in lockstep, wall in realtime). Every limit is a verdict; LIMI
 Defaults, from the schedule: on an emulated onboard computer (deterministic times) every task ``max_us`` =
 its budget and ``overruns`` = 0, and the frame's maximum utilisation <= the schedule's ``max_utilisation_pct``
 (100); measured on this host, which is no real-time machine, the p99 instead of the maximum (the maximum and
-the overruns are reported; a limits file can demand them). In lockstep, whatever the cost model, the onboard
-computer's clock is deterministic: every task ``target_overruns`` = 0 and ``deadline_misses`` = 0, the frame's
+the overruns are reported; a limits file can demand them). In lockstep with the ideal or table cost model the
+onboard computer's clock is deterministic: every task ``target_overruns`` = 0 and ``deadline_misses`` = 0, the frame's
 target utilisation <= that bound, no frame skipped, none in safe mode. Every message ``latency_us`` <= its
 analysed WCRT where the analysis bounds it (not in realtime, nor with the CPU loaded beyond its frames: those
 are reported as not checked, with the reason). A task that never ran is not checked either.
@@ -484,9 +484,10 @@ def _verdicts(
     """The verdicts checked, and those that could not be (each with the reason: no pass, no failure)."""
     clock = run.clock
     key = {"target": "target_us", "cpu": "cpu_us", "wall": "wall_us"}[clock]
-    # In lockstep the onboard computer's clock is simulated and deterministic, whatever the cost model (ideal:
-    # it takes no time, but an injected overrun takes its time): what it shows happened on the target.
-    onboard = run.mode != "realtime"
+    # In lockstep with the ideal or the table cost model the onboard computer's clock is simulated and
+    # deterministic (ideal: it takes no time, but an injected overrun takes its time): what it shows happened
+    # on the target. The measured model scales this host's CPU time: host noise, so no default gate there.
+    onboard = run.mode != "realtime" and run.cost_model != "measured"
     out: list[dict[str, Any]] = []
     skipped: list[dict[str, Any]] = []
 

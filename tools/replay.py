@@ -135,10 +135,15 @@ _UPLINK_EVENTS = {"param_set": "param_set", "hold": "ground_hold", "resume": "gr
 
 def _fixed_key(key: str) -> str | None:
     """Why ``--set key`` cannot change a replay (None: it can)."""
+    from bus.schema import ConfigError
     from flight_sw.apps.registry import task_sections
     from sim_plant.process import model_sections
+    from tools.scenario import key_parts
 
-    parts = key.split(".")
+    try:
+        parts = key_parts(key)  # as --set reads it: '"aircraft".noise' is aircraft.noise
+    except ConfigError:
+        return None  # a malformed key: applying it says why
     section = parts[0]
     sub = parts[1] if len(parts) > 1 else ""
     if section in REPLAY_FIXED:

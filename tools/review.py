@@ -518,7 +518,9 @@ def review(run: dict[str, Any], limits_path: Path | None) -> tuple[dict[str, Any
         if run["emulated"] and k in TARGET_COUNTER_OF:
             name = TARGET_COUNTER_OF[k]
         if name is not None and name in counters:
-            kinds[k] = max(int(counters[name]), 1)  # it was seen, so at least once (a counter reset aside)
+            # the counter counts what rate-limited events did not say; a last snapshot older than the anomalies
+            # (a killed run) may count fewer than the events and records saw: the larger
+            kinds[k] = max(kinds[k], int(counters[name]), 1)
     timeline_all = sorted([*events, *[a for a in anomalies if a["kind"] == "limit_violation"]], key=lambda x: x["t_ns"])
     rep = {
         "file": str(run["path"]),

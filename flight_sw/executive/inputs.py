@@ -180,16 +180,17 @@ _REJECT = {
 
 def counter_steps(prev: int, ctr: int, dt_ns: int, period_ns: int) -> int:
     """How many sends of a message lie from the frame with rolling counter ``prev`` to this one with ``ctr``,
-    ``dt_ns`` later: 1 in sequence, n > 1 when n - 1 frames were lost, 0 a repeat, below 0 a step back.
+    ``dt_ns`` later: 1 in sequence, n > 1 when n - 1 frames were lost, 0 a repeat.
 
-    The 4-bit counter alone cannot tell a repeat from 16 lost frames, nor one step from 17. The time gap
-    against the message's cycle time says how often the counter wrapped; the counter says the rest, so a
-    jittery or uncertain gap still gives the counter's answer unless it is 8 periods off. Without a cycle
-    time (event-driven messages) or a usable gap, the counter alone."""
+    The 4-bit counter is the authority, as on a real bus: a step of n is n - 1 frames lost (a lower bound when a
+    gap can reach 16 frames), whatever the time gap says, because a sender that paused (a stalled plant, a
+    frame the bus held up) did not wrap its counter. Only where the counter says "repeat" does the gap decide:
+    the same counter within 8 cycle times is a repeat (a sensor resending its last frame); later, the counter
+    wrapped, 16 frames a wrap, so 15 frames dropped in a row do not get the next good frame refused."""
     d = (ctr - prev) & 0xF
-    if period_ns <= 0 or dt_ns < 0:
+    if d or period_ns <= 0 or dt_ns < 8 * period_ns:
         return d
-    return d + 16 * math.floor((dt_ns / period_ns - d) / 16 + 0.5)
+    return 16 * max(1, round(dt_ns / period_ns / 16))
 
 
 class InputTable:
@@ -348,10 +349,11 @@ class InputTable:
                 counter_ns[mi] = tq
                 if prev >= 0:
                     steps = counter_steps(prev, ctr, dt, periods[mi])
-                    if steps <= 0:
+                    if steps == 0:
                         c.duplicate_frames += 1
-                        what = f"repeated ({ctr})" if steps == 0 else f"stepped back {prev} -> {ctr} (an old frame)"
-                        self._complain("duplicate_frame", can_id, f"{messages[mi].name}: rolling counter {what}", t_ns)
+                        self._complain(
+                            "duplicate_frame", can_id, f"{messages[mi].name}: rolling counter repeated ({ctr})", t_ns
+                        )
                         continue
                     if steps > 1:
                         c.lost_frames += steps - 1
