@@ -22,7 +22,7 @@ from flight_sw.config import build_flight_software
 from sim_plant.faults import PlantFaults
 from tools import faults as fault_tool
 from tools import inject as inject_tool
-from tools.inject import check_fault_in_run
+from tools.inject import check_scenario_faults
 from tools.runlog.reader import iter_topic_data
 from tools.scenario import load_scenario
 
@@ -79,12 +79,8 @@ def test_fswemu_run_with_an_infinite_integer_key_is_bad_input(tmp_path: Path, va
 def _build(*faults: dict[str, Any], duration_s: float = 3.0, sets: tuple[str, ...] = ()) -> None:
     scn = load_scenario(LATERAL, list(sets), duration_s=duration_s).resolved
     scn["inject"] = list(faults)
-    fsw = build_flight_software(scn, CAT)
-    for n, f in enumerate(fsw.faults):  # as fswemu run checks them: it knows the plant, the flight software does not
-        try:
-            check_fault_in_run(f, scn, CAT, f"[[inject]] #{n}")
-        except FaultError as exc:
-            raise ConfigError(str(exc)) from None
+    # as fswemu run checks them: it knows the plant, the flight software does not
+    check_scenario_faults(build_flight_software(scn, CAT).faults, scn, CAT)
 
 
 @pytest.mark.parametrize(

@@ -297,10 +297,6 @@ def test_counts_do_not_fall_to_one_when_the_last_counters_snapshot_is_older_than
     cut = rv.load(runs["drop"])
     snaps = cut["records"]["/fsw/counters"]
     assert len(snaps) > 1
-    cut["records"]["/fsw/counters"] = [s for s in snaps if s is not snaps[-1] and _snap_t(s) < 1e9]
+    cut["records"]["/fsw/counters"] = [s for s in snaps if s["t_ns"] < 1e9]  # those before the drop at 1 s
     got = rv.review(cut, None)[0]["anomaly_counts"]
     assert want["barrier_miss"] > 1 and got["barrier_miss"] == want["barrier_miss"]
-
-
-def _snap_t(s: Any) -> float:
-    return float(s.get("t_ns", 0)) if isinstance(s, dict) else 0.0

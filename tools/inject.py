@@ -11,6 +11,7 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -178,6 +179,15 @@ def check_fault_in_run(f: Fault, resolved: dict[str, Any], catalogue: Catalogue,
     if f.kind == "babble":
         bus = resolved["bus"]
         check_babble(BusModel(int(bus["bitrate"]), int(bus["data_bitrate"])), f, where)
+
+
+def check_scenario_faults(faults: Sequence[Fault], resolved: dict[str, Any], catalogue: Catalogue) -> None:
+    """A scenario's [[inject]] entries, in order, against what only the run knows (ConfigError naming the entry)."""
+    for n, f in enumerate(faults):
+        try:
+            check_fault_in_run(f, resolved, catalogue, f"[[inject]] #{n}")
+        except FaultError as exc:
+            raise ConfigError(str(exc)) from None
 
 
 def fault_table(a: argparse.Namespace) -> dict[str, Any]:

@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from bus.catalogue import CatalogueError, load_catalogue
-from bus.faults import HANDSHAKE_MESSAGES, FaultError
+from bus.faults import HANDSHAKE_MESSAGES
 from bus.node import BusConnectionError, BusNode
 from bus.schema import ConfigError
 from bus.telemetry import RecordReader
@@ -216,13 +216,9 @@ class Runner:
                 r["bus"]["dbc"], period_overrides_ms=r["bus"]["periods_ms"], offsets_ms=r["bus"].get("offsets_ms")
             )
             self.fsw = build_flight_software(r, self.catalogue)
-            from tools.inject import check_fault_in_run
+            from tools.inject import check_scenario_faults
 
-            for n, f in enumerate(self.fsw.faults):  # what only the run knows: its plant, its end, its bit rate
-                try:
-                    check_fault_in_run(f, r, self.catalogue, f"[[inject]] #{n}")
-                except FaultError as exc:
-                    raise ConfigError(str(exc)) from None
+            check_scenario_faults(self.fsw.faults, r, self.catalogue)  # what only the run knows: its plant, its end
             from flight_sw.mavlink.link import check_ground_link
 
             check_ground_link(self.fsw.tasks.get("mavlink"))  # a port in use, a host that does not resolve: exit 2
