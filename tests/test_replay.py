@@ -362,7 +362,9 @@ def test_every_log_reader_names_a_file_that_is_not_mcap_once_in_one_line(tmp_pat
     assert last.startswith(f"fswemu {command[0]}: ") and "not an MCAP file (starts with b'# not a '" in last
 
 
-@pytest.mark.parametrize("command", [["info"], ["budget"], ["review"], ["export", "--topic", "/fsw/frame", "x.csv"]])
+@pytest.mark.parametrize(
+    "command", [["info"], ["budget"], ["review"], ["replay"], ["export", "--topic", "/fsw/frame", "x.csv"]]
+)
 def test_an_empty_log_is_refused_by_name_not_read_as_an_empty_run(tmp_path: Path, command: list[str]) -> None:
     empty = tmp_path / "run.mcap"
     empty.write_bytes(b"")  # what a run killed as it opened its log leaves
@@ -615,3 +617,132 @@ def test_a_replay_log_keeps_each_frames_sender(tmp_path: Path) -> None:
     assert rec[("15", "")] == 370 and rep == rec  # the babbler's frames stay its own (node 15), not the plant's
     rc, rp_ = _replay(out / "run.mcap")
     assert rc == 0, rp_["first_divergence"]
+
+
+def test_a_replay_log_keeps_what_the_link_plant_and_runner_logged(tmp_path: Path) -> None:
+    # A ground session whose refusals the link logged (param_refused, command_refused), on a run with a hub
+    # fault: a replay re-applies the ground's commands but has no link, no plant and no runner, so its log
+    # lacked those events, and a review of it missed them. They are copied, marked, and kept by a replay of it.
+    import subprocess
+    import time
+
+    pytest.importorskip("pymavlink")
+    from conftest import start_fswemu, stop
+    from pymavlink import mavutil
+    from pymavlink.dialects.v20 import common as mav
+
+    from tools.replay import COPIED
+    from tools.runlog.reader import iter_messages
+
+    gs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190, dialect="common")
+    port = int(gs.port.getsockname()[1])
+    out = tmp_path / "run"
+    drop = 'inject=[{kind="drop", at_s=1, duration_s=0.2, message="AIR_RATES"}]'
+    url = f'mavlink.url="udpout:127.0.0.1:{port}"'
+    proc = start_fswemu("run", str(LATERAL), "--duration", "60", "--out", str(out), "-q", "--set", url, "--set", drop)
+
+    def wait(kind: str, **match: Any) -> Any:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            m = gs.recv_match(type=kind, blocking=True, timeout=0.5)
+            if m is not None and all(getattr(m, k) == v for k, v in match.items()):
+                return m
+        pytest.fail(f"no {kind} from the flight software")
+
+    try:
+        wait("HEARTBEAT")
+        # held (lockstep: simulation time stands still) while the refused requests go in
+        gs.mav.command_long_send(1, 1, mav.MAV_CMD_DO_PAUSE_CONTINUE, 0, 0, 0, 0, 0, 0, 0, 0)
+        wait("COMMAND_ACK")
+        gs.mav.param_set_send(1, 1, b"LAT_LIM_YAW", 99.0, mav.MAV_PARAM_TYPE_REAL32)
+        wait("PARAM_VALUE", param_id="LAT_LIM_YAW")
+        gs.mav.command_long_send(1, 1, mav.MAV_CMD_DO_PAUSE_CONTINUE, 0, 7, 0, 0, 0, 0, 0, 0)  # neither 0 nor 1
+        wait("COMMAND_ACK")
+        gs.mav.command_long_send(1, 1, mav.MAV_CMD_DO_PAUSE_CONTINUE, 0, 1, 0, 0, 0, 0, 0, 0)
+        wait("COMMAND_ACK")
+        _out, err = proc.communicate(timeout=120)
+    except subprocess.TimeoutExpired:
+        pytest.fail("the run did not end within 120 s")
+    finally:
+        stop(proc)
+        gs.close()
+    assert proc.returncode == 0, err
+    mcap = out / "run.mcap"
+
+    def events(log: Path, topic: str) -> list[dict[str, Any]]:
+        return [json.loads(d) for _t, _l, d in iter_messages(log, [topic])]
+
+    rec = {t: events(mcap, t) for t in ("/fsw/events", "/plant/events", "/run/events")}
+    assert {"param_refused", "command_refused"} <= {e["name"] for e in rec["/fsw/events"]}
+    assert any(e["file"] == "hub" for e in rec["/run/events"])  # the hub's fault notice
+    first = tmp_path / "rp1"
+    r = fswemu("replay", str(mcap), "--out", str(first))
+    assert r.returncode == 0, r.stdout + r.stderr
+    again = tmp_path / "rp2"
+    r = fswemu("replay", str(first / "run.mcap"), "--json", "--out", str(again))
+    assert r.returncode == 0 and json.loads(r.stdout)["bit_exact"], r.stdout + r.stderr
+
+    def key(e: dict[str, Any]) -> tuple[Any, ...]:
+        return e["timestamp"]["sec"], e["timestamp"]["nsec"], e["level"], e["name"], e["file"]
+
+    for log in (first / "run.mcap", again / "run.mcap"):
+        for topic in ("/plant/events", "/run/events"):
+            got = events(log, topic)
+            assert sorted(map(key, got)) == sorted(map(key, rec[topic])), (log, topic)
+            # marked once, a replay of a replay's log too
+            assert all(e["message"].endswith(COPIED) and COPIED not in e["message"][: -len(COPIED)] for e in got)
+        fsw = {e["name"]: e for e in events(log, "/fsw/events")}
+        for name in ("param_refused", "command_refused", "mavlink_link", "executive_end"):
+            want = next(e for e in rec["/fsw/events"] if e["name"] == name)
+            assert key(fsw[name]) == key(want) and fsw[name]["message"] == want["message"] + COPIED, (log, name)
+        # what the replay logs itself again is not copied as well: once each
+        names = [e["name"] for e in events(log, "/fsw/events")]
+        assert names.count("ground_hold") == names.count("ground_resume") == names.count("param_refused") == 1
+    rep = json.loads(fswemu("review", str(again / "run.mcap"), "--json").stdout)
+    assert {"param_refused", "command_refused", "injected_drop"} <= set(rep["anomaly_counts"])
+
+
+def test_a_realtime_replay_log_keeps_the_recorded_injected_overrun_once(tmp_path: Path) -> None:
+    # a realtime replay does not burn an injected overrun again (the recorded execution times hold it), so
+    # its executive did not log it: the review of the replay's log lost the injected fault
+    from tools.replay import COPIED
+    from tools.runlog.reader import iter_messages
+
+    overrun = 'inject=[{kind="overrun", task="lateral_law", frames=[100], extra_us=15000}]'
+    mcap = _run(tmp_path, LATERAL, "--mode", "realtime", "--duration", "2", "--set", overrun)
+    out = tmp_path / "rp"
+    r = fswemu("replay", str(mcap), "--out", str(out))
+    assert r.returncode == 0, r.stdout + r.stderr
+
+    def injected(log: Path) -> list[dict[str, Any]]:
+        evs = (json.loads(d) for _t, _l, d in iter_messages(log, ["/fsw/events"]))
+        return [e for e in evs if e["name"] == "injected_overrun"]
+
+    (want,) = injected(mcap)
+    (got,) = injected(out / "run.mcap")
+    assert got["message"] == want["message"] + COPIED
+    assert (got["timestamp"], got["file"]) == (want["timestamp"], want["file"]) and got["file"] == "lateral_law"
+
+
+def test_a_replay_with_no_recorded_frame_to_compare_is_not_bit_exact(
+    lateral_log: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # A salvaged log whose bus records were lost with a torn chunk holds the plant's first frames but none of
+    # the flight software's: "bit-exact: 0 flight-software frames compared", exit 0, confirmed nothing.
+    from tools import replay as rp
+
+    real = rp._load_recorded
+
+    def cut(path: Path, sets: list[str]) -> rp.Recorded:
+        rec = real(path, sets)
+        rec.fsw = []
+        rec.complete = False
+        return rec
+
+    monkeypatch.setattr(rp, "_load_recorded", cut)
+    assert rp.main_replay(str(lateral_log), [], None, True) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    err = captured.err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith(f"fswemu replay: {lateral_log}: nothing to compare: ")
+    assert "(the log ends mid-run)" in err

@@ -300,3 +300,55 @@ def test_counts_do_not_fall_to_one_when_the_last_counters_snapshot_is_older_than
     cut["records"]["/fsw/counters"] = [s for s in snaps if s["t_ns"] < 1e9]  # those before the drop at 1 s
     got = rv.review(cut, None)[0]["anomaly_counts"]
     assert want["barrier_miss"] > 1 and got["barrier_miss"] == want["barrier_miss"]
+
+
+# ---------------------------------------------------------------------------- a failed run: why it ended, first
+
+
+def test_a_failed_run_leads_the_review_with_its_failure(runs: dict[str, Path], tmp_path: Path) -> None:
+    # the plant crashed at 1.5 s (exit 70): the review named the consequences (plant_lost, fsw_exit) but
+    # not the run's failure, and passed it (exit 0)
+    html_out = tmp_path / "crash.html"
+    r = fswemu("review", str(runs["crash"]), "--html", str(html_out))
+    assert r.returncode == 1, r.stdout + r.stderr
+    lines = r.stdout.splitlines()
+    assert lines[1].startswith("  RUN FAILED at 1.49") and "(plant): the plant (pid" in lines[1]
+    assert "exited with status 70 at sim time 1.491 s" in lines[1]
+    rep = json.loads(fswemu("review", str(runs["crash"]), "--json").stdout)
+    f = rep["failure"]
+    assert f["process"] == "plant" and "exited with status 70" in f["error"]
+    plant_exit = next(e for e in rep["timeline"] if e["kind"] == "plant_exit")
+    assert f["t_ns"] == plant_exit["t_ns"]  # the exit event's exact stamp, not the summary's rounded time
+    (failed,) = [a for a in rep["anomalies"] if a["kind"] == "run_failed"]
+    assert failed["level"] == "fatal" and failed["source"] == "plant" and failed in rep["timeline"]
+    assert rep["passed"] is False
+    page = html_out.read_text()
+    assert "RUN FAILED" in page and page.index("RUN FAILED") < page.index("First anomaly")
+    ok = json.loads(fswemu("review", str(runs["drop"]), "--json").stdout)
+    assert ok["failure"] is None and not any(a["kind"] == "run_failed" for a in ok["timeline"])
+
+
+def test_a_log_cut_before_its_summary_fails_by_its_exit_event_but_a_replays_does_not() -> None:
+    run = _run([(1.0, "plant_lost")], {})
+    run["records"]["/run/events"].append(
+        {"timestamp": {"sec": 2, "nsec": 5}, "level": 4, "name": "fsw_exit", "message": "fsw (pid 7) was killed"}
+    )
+    run.update(status=None, error=None, has_summary=False)  # the runner never wrote its summary
+    f = rv.review(run, None)[0]["failure"]
+    assert f["process"] == "fsw" and f["t_ns"] == 2_000_000_005
+    assert f["error"] == "fsw (pid 7) was killed (the log ends without the run's summary)"
+    run["has_summary"] = True  # a replay's log: a summary without a status, the recorded run's exits copied
+    assert rv.review(run, None)[0]["failure"] is None
+
+
+def test_a_salvaged_log_is_reviewed_as_unfinished(runs: dict[str, Path], tmp_path: Path) -> None:
+    # salvage writes a whole MCAP file, but the run's summary is not in it: the run did not end there
+    data = runs["drop"].read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    fixed = tmp_path / "salvaged.mcap"
+    assert fswemu("salvage", str(cut), str(fixed)).returncode == 0
+    r = fswemu("review", str(fixed))
+    assert r.returncode == 0 and r.stdout.splitlines()[0].endswith("(UNFINISHED log)"), r.stdout + r.stderr
+    assert json.loads(fswemu("review", str(fixed), "--json").stdout)["complete"] is False
+    assert json.loads(fswemu("review", str(runs["drop"]), "--json").stdout)["complete"] is True

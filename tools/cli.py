@@ -535,7 +535,7 @@ def build_parser() -> argparse.ArgumentParser:
         "safe mode, faults, process exits) and of the timing records' overruns and skips, limit checks on signals "
         "from a limits file, per-app plots (launch, lateral, robot), the bus load over time and the first anomaly "
         "in its context, in one self-contained HTML file; a short summary on the terminal. Exit 0 when every "
-        "limit holds, 1 when one is violated, 2 on bad input.",
+        "limit holds, 1 when one is violated or the run failed, 2 on bad input.",
         epilog="example: fswemu review runs/all/run.mcap --limits docs/review_limits.toml --html review.html",
     )
     rv.add_argument("mcap", help="run.mcap (crashed logs too)")

@@ -268,6 +268,11 @@ class RunLogger:
         t = self.latest_t_ns if t_ns is None else t_ns
         self._log(self.run_events_ch, t, level, name, text, "run")
 
+    def log_event(self, ch: int, t_ns: int, level: int, name: str, text: str, source: str) -> None:
+        """An event on the events channel ``ch`` with its own source (a replay copies the recording's this way:
+        run_event would name every source "run")."""
+        self._log(ch, t_ns, level, name, text, source)
+
     def _log(self, ch: int, t_ns: int, level: int, name: str, text: str, file: str) -> None:
         self.w.add_message(
             ch,

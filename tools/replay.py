@@ -59,7 +59,7 @@ from tools.flightfiles import (
     recorded_text,
     touched_sections,
 )
-from tools.runlog.reader import iter_topic_data, log_error_text, read_attachments, read_summary
+from tools.runlog.reader import iter_topic_data, log_error_text, read_attachments, read_run_summary, require_run_log
 
 # the nodes whose ids a run asks for (bus.wire); any other sender's id comes from its node_joined event
 _KNOWN_NODE_IDS = {"hub": 0, "fsw": FSW_NODE_ID, "plant": PLANT_NODE_ID}
@@ -108,6 +108,13 @@ class Recorded:
     # when the flight software's CAN controller was bus-off (its events): what it sent then never reached
     # the bus, so the log cannot hold it
     bus_off: list[tuple[int, int]] = field(default_factory=list)
+    # what the recorded run logged that a replay cannot log again, copied into the replay's log (marked
+    # COPIED): the ground link's events and the process's own notes on /fsw/events, (t_ns, level, name,
+    # text, task); and every /plant/events and /run/events event (no plant, no runner), (t_ns, level, name,
+    # text, file)
+    copied_events: list[tuple[int, int, str, str, str]] = field(default_factory=list)
+    plant_events: list[tuple[int, int, str, str, str]] = field(default_factory=list)
+    run_events: list[tuple[int, int, str, str, str]] = field(default_factory=list)
 
     @property
     def realtime(self) -> bool:
@@ -131,6 +138,21 @@ _JOINED = re.compile(r"'(.*)' \(node (\d+)\) joined")
 # the events the flight software logs for a ground command it applies (flight_sw/mavlink/link.py), by action;
 # a replay re-applies the command without the link, so it logs the recorded ones
 _UPLINK_EVENTS = {"param_set": "param_set", "hold": "ground_hold", "resume": "ground_resume", "abort": "ground_abort"}
+# Every other event of the ground link (its task tag, "mavlink": param_refused, command_refused,
+# command_failed, fault_commanded, hold_timeout, uplink_error, ...) answered the ground, which a replay does
+# not have: it is copied. The executive logs these for any task, the mavlink task too, and a replay logs them
+# again itself.
+_EXECUTIVE_TASK_EVENTS = frozenset({"deadline_missed", "injected_overrun"})
+# the flight-software process's own events (flight_sw/process.py), which the replay's executive does not log
+_PROCESS_EVENTS = frozenset(
+    {"mavlink_link", "mavlink_unavailable", "sched_fifo_granted", "sched_fifo_refused", "executive_end"}
+)
+# what a copied event's text ends with: the replay did not do it, the recorded run did
+COPIED = " [copied from the recording]"
+
+
+def _copied(text: str) -> str:
+    return text if text.endswith(COPIED) else text + COPIED  # a replay of a replay's log marks it once
 
 
 def _fixed_key(key: str) -> str | None:
@@ -208,7 +230,8 @@ def load_recorded(path: Path, sets: Sequence[str] = ()) -> Recorded:
 
 
 def _load_recorded(path: Path, sets: Sequence[str]) -> Recorded:
-    summ = read_summary(path)
+    summ = read_run_summary(path)
+    require_run_log(path, summ)  # an empty file, another program's MCAP: named as review names them
     atts = read_attachments(path)
     for need in ("scenario.resolved.json", "catalogue.dbc"):
         if need not in atts:
@@ -277,13 +300,26 @@ def _load_recorded(path: Path, sets: Sequence[str]) -> Recorded:
             rec.uplink_events.append(
                 (t, int(ev.get("level", 2)), name, str(ev.get("message", "")), "" if task == "fsw" else task)
             )
+        elif (
+            (ev.get("file") == "mavlink" and name not in _EXECUTIVE_TASK_EVENTS)
+            or (ev.get("file") == "fsw" and name in _PROCESS_EVENTS)
+            # a realtime replay does not burn the injected overruns again (the recorded times hold them)
+            or (rec.realtime and name == "injected_overrun")
+        ):
+            task = str(ev.get("file", ""))
+            rec.copied_events.append(
+                (t, int(ev.get("level", 2)), str(name), str(ev.get("message", "")), "" if task == "fsw" else task)
+            )
     if start is not None:
         rec.bus_off.append((start, 1 << 62))
-    for _topic, _t, data in iter_topic_data(path, ["/run/events"]):
+    for topic, t, data in iter_topic_data(path, ["/run/events", "/plant/events"]):
         ev = json.loads(data)
+        copied = (t, int(ev.get("level", 2)), str(ev.get("name", "")), str(ev.get("message", "")), str(ev.get("file")))
+        (rec.run_events if topic == "/run/events" else rec.plant_events).append(copied)
         hit = _JOINED.search(str(ev.get("message", ""))) if ev.get("name") == "node_joined" else None
         if hit:
             rec.node_ids[hit.group(1)] = int(hit.group(2))
+    rec.copied_events.sort(key=lambda e: e[0])
     if rec.realtime:
         # Which input frames each minor frame consumed (last_seq) and how long each activation took on this
         # host (which moved the executive's clock): what makes a realtime run replayable.
@@ -402,13 +438,14 @@ class _UplinkReplay:
     before the frame it was in force from, an abort at its frame boundary (hold, resume and faults change
     nothing a replay sees: simulation time stood still, and faults come in through the recorded frames)."""
 
-    def __init__(self, ex: Any, rec: Recorded) -> None:
+    def __init__(self, ex: Any, rec: Recorded, copy_events: bool = True) -> None:
         from flight_sw.mavlink.params import ParamTable
 
         self.ex = ex
         self.params = ParamTable.collect(ex)
         self.todo = list(rec.uplink)
         self.events = list(rec.uplink_events)
+        self.copied = list(rec.copied_events) if copy_events else []
 
     def __call__(self, _k: int) -> None:
         from flight_sw.mavlink.params import ParamError
@@ -431,6 +468,18 @@ class _UplinkReplay:
                 ex.control({"op": "inject", "fault": r["fault"]})
                 continue
             self._log(r)
+        self._copy(ex.next_frame * ex.period_ns)
+
+    def _copy(self, until_ns: int) -> None:
+        """The recorded link's (and process's) events up to ``until_ns`` into the replay's telemetry, marked:
+        where the link logged them, after the frame the ground's message came in."""
+        while self.copied and self.copied[0][0] <= until_ns:
+            t, level, name, text, task = self.copied.pop(0)
+            self.ex.event(level, name, _copied(text), t_ns=t, task=task)
+
+    def drain(self) -> None:
+        """What is left at the end of the replay (the recorded executive's end, a last command's answer)."""
+        self._copy(1 << 62)
 
     def _log(self, r: dict[str, Any]) -> None:
         """The command's record and the flight software's events for it into the replay's telemetry, as the
@@ -507,8 +556,11 @@ def replay(
         cost_model=cost,
     )
     holder.append(ex)
-    if apply_uplink and rec.uplink:
-        ex.post_frame = _UplinkReplay(ex, rec)  # no socket: the replay's only ground is the log
+    hook = None
+    # the copies are for the replay's log only: without one, no hook a frame for them
+    if apply_uplink and (rec.uplink or (logger is not None and rec.copied_events)):
+        # no socket: the replay's only ground is the log
+        hook = ex.post_frame = _UplinkReplay(ex, rec, copy_events=logger is not None)
     if logger is not None:
         hello = as_recorded(fsw.hello(ex.task_names, rec.resolved["run"]["mode"]), renames)  # not the temp copies
         tel.put(pack_json(REC_HELLO, 0, {**hello, "replay": True}))
@@ -531,17 +583,20 @@ def replay(
     gc.collect()
     gc.freeze()
     try:
-        _run_recorded(rec, ex, fsw, bus)
+        _run_recorded(rec, ex, fsw, bus, hook.drain if hook is not None else None)
     finally:
         gc.unfreeze()
     return sent, ex.counters.as_dict()
 
 
-def _run_recorded(rec: Recorded, ex: Any, fsw: Any, bus: _BusLog | None) -> None:
+def _run_recorded(rec: Recorded, ex: Any, fsw: Any, bus: _BusLog | None, drain: Any = None) -> None:
+    """``drain``: called after the last frame, before the executive's final records."""
     from flight_sw.executive.timesource import LockstepBarrier, expected_inputs
 
     if rec.realtime:
         _replay_realtime(rec, ex, bus)
+        if drain is not None:
+            drain()
         ex.finish(ex.next_frame * ex.period_ns)
         return
     barrier = LockstepBarrier(
@@ -557,6 +612,8 @@ def _run_recorded(rec: Recorded, ex: Any, fsw: Any, bus: _BusLog | None) -> None
         barrier.feed(pkt)
         if barrier.done:
             break
+    if drain is not None:
+        drain()
     ex.finish(ex.next_frame * ex.period_ns)
 
 
@@ -776,6 +833,15 @@ def _text(rep: dict[str, Any], path: str) -> str:
     return "\n".join(lines) + cut
 
 
+def _copy_run_events(logger: Any, rec: Recorded) -> None:
+    """The plant's and the run's events (injected faults, a node that vanished, a process's exit) into the
+    replay's log, marked: the replay has neither plant nor runner, and a review of its log must see them."""
+    # each keeps its source (RunLogger.run_event would name every one "run", the hub's fault notices too)
+    for ch, events in ((logger.plant_events_ch, rec.plant_events), (logger.run_events_ch, rec.run_events)):
+        for t, level, name, text, file in events:
+            logger.log_event(ch, t, level, name, _copied(text), file)
+
+
 def _check_out(src: Path, d: Path) -> None:
     """--out DIR must not overwrite what it replays: DIR/run.mcap the input itself (the run's own directory, or
     a link to it) would be truncated before a byte of it was read."""
@@ -850,8 +916,24 @@ def main_replay(mcap: str, sets: Sequence[str], out: str | None, as_json: bool) 
         return 2
     finally:
         if logger is not None and stream is not None:
-            logger.finish({"replay_of": str(mcap), "sets": list(sets)})
-            stream.close()
+            try:
+                _copy_run_events(logger, rec)
+            finally:  # the replay's log is closed whole, whatever happened
+                logger.finish({"replay_of": str(mcap), "sets": list(sets)})
+                stream.close()
+    if rep["recorded_frames"] == 0 and rep["frames_compared"] == 0:
+        # "bit-exact" over nothing would pass a replay no recorded frame confirms (a log cut in its first
+        # second, a salvaged one whose bus records were lost)
+        where = ""
+        if not rep["log_complete"] or rep["run_failed"]:
+            where = " (the log ends mid-run)" if not rep["log_complete"] else " (the recorded run failed)"
+        sent_n = rep["replayed_frames"] + rep["replayed_beyond_log_end"]
+        print(
+            f"fswemu replay: {mcap}: nothing to compare: the log holds no complete minor frame of the recorded "
+            f"flight software's output{where}; the replay sent {sent_n} frame(s), none of which the log can confirm",
+            file=sys.stderr,
+        )
+        return 2
     rep["sets"] = list(sets)
     rep["counters"] = {k: v for k, v in counters.items() if v}
     if d is not None:

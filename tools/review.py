@@ -22,8 +22,8 @@ LIMITS.toml::
     max = 2.0
 
 Keys: ``max``, ``min``, ``max_abs``, and ``after_s`` / ``before_s`` (the window it is checked in).
-docs/review_limits.toml is an example. Exit 0 when every limit holds (or none given), 1 when one is violated,
-2 on bad input.
+docs/review_limits.toml is an example. Exit 0 when every limit holds (or none given), 1 when one is violated
+or the run failed (the report leads with why), 2 on bad input.
 """
 
 from __future__ import annotations
@@ -153,7 +153,8 @@ def _load(path: Path) -> dict[str, Any]:
         log_ns[t].append(lt)
     return {
         "path": path,
-        "complete": summ.complete,
+        # a salvaged log is a whole MCAP file, but without the summary a run (or replay) writes as it ends
+        "complete": summ.complete and "summary" in meta,
         "resolved": resolved,
         "scenario": resolved.get("scenario", {}).get("name") or meta["run"].get("scenario"),
         # the runner's own verdicts on the whole run (an overloaded bus, ...): summary.json's warnings
@@ -166,6 +167,10 @@ def _load(path: Path) -> dict[str, Any]:
         "truth_topics": truth_topics,
         "topics": dict(summ.topics),
         "emulated": cost_model in ("table", "measured"),
+        # the runner's verdict: "ok", "failed" (a process died, the run was interrupted, ...) or None (no summary)
+        "status": meta_value(meta.get("summary", {}).get("status", "null")),
+        "error": meta_value(meta.get("summary", {}).get("error", "null")),
+        "has_summary": "summary" in meta,
     }
 
 
@@ -175,6 +180,49 @@ def _end_s(meta: dict[str, dict[str, str]], end_ns: int | None) -> float:
         return float(meta_value(meta.get("summary", {})["sim_time_s"]))
     except (KeyError, TypeError, ValueError):
         return (end_ns or 0) * 1e-9
+
+
+# the runner's failure text (tools/run.py): "the plant (pid 15328) exited with status 70 at sim time 1.491 s"
+_FAILED_PROCESS = re.compile(
+    r"^(the flight software|the plant|the bus hub|[\w-]+) \(pid \d+\) .*? at sim time ([0-9.]+) s"
+)
+_PROCESS_OF_LABEL = {"the flight software": "fsw", "the plant": "plant", "the bus hub": "hub"}
+
+
+def failure(run: dict[str, Any]) -> dict[str, Any] | None:
+    """Why the run ended early, if it did: the process that failed, when (simulation time), the error text.
+
+    The runner's summary says it (status "failed", error); a log cut before its summary still holds the
+    runner's event of a process that died (``NAME_exit`` at error level), and that is the failure then. A
+    replay's log has a summary of its own, without a status: the recorded run's exit events in it are
+    copies, on the timeline, not the replay's failure."""
+    exits = sorted(
+        (
+            m
+            for m in run["records"]["/run/events"]
+            if str(m.get("name", "")).endswith("_exit") and int(m.get("level", 0)) >= 4
+        ),
+        key=lambda m: _stamp_ns(m, 0),
+    )
+    if run.get("status") == "failed":
+        text = str(run.get("error") or "the run failed (its summary gives no reason)")
+    elif not run.get("has_summary", True) and exits:
+        text = f"{exits[0]['message']} (the log ends without the run's summary)"
+    else:
+        return None
+    hit = _FAILED_PROCESS.match(text)
+    process = _PROCESS_OF_LABEL.get(hit.group(1), hit.group(1)) if hit else None
+    if process is None and run.get("status") != "failed" and exits:
+        process = str(exits[0]["name"])[: -len("_exit")]
+    # the process's exit event is stamped exactly; the summary's text rounds to the millisecond
+    own = next((m for m in exits if m["name"] == f"{process}_exit"), None)
+    if own is not None:
+        t_s = _stamp_ns(own, 0) * 1e-9
+    elif hit:
+        t_s = float(hit.group(2))
+    else:
+        t_s = run["end_s"]
+    return {"process": process, "t_s": t_s, "t_ns": round(t_s * 1e9), "error": text}
 
 
 def _signals(run: dict[str, Any]) -> dict[str, Series]:
@@ -256,6 +304,19 @@ def timeline(run: dict[str, Any]) -> list[dict[str, Any]]:
                     "count": 1,
                 }
             )
+    # A failed run: why it ended, at the instant it did (the review's report also leads with it)
+    failed = failure(run)
+    if failed is not None:
+        items.append(
+            {
+                "t_s": failed["t_s"],
+                "kind": "run_failed",
+                "level": "fatal",
+                "source": failed["process"] or "run",
+                "text": f"the run failed: {failed['error']}",
+                "count": 1,
+            }
+        )
     # The runner's warnings judge the whole run (no one instant): on the timeline at the end of the log.
     for w in run["warnings"]:
         items.append(
@@ -522,8 +583,11 @@ def review(run: dict[str, Any], limits_path: Path | None) -> tuple[dict[str, Any
             # (a killed run) may count fewer than the events and records saw: the larger
             kinds[k] = max(kinds[k], int(counters[name]), 1)
     timeline_all = sorted([*events, *[a for a in anomalies if a["kind"] == "limit_violation"]], key=lambda x: x["t_ns"])
+    failed = failure(run)
     rep = {
         "file": str(run["path"]),
+        # a run that ended early: why, first (its anomaly, run_failed, is also on the timeline at its time)
+        "failure": failed,
         "timeline": timeline_all,
         "complete": run["complete"],
         "scenario": run["scenario"],
@@ -531,7 +595,8 @@ def review(run: dict[str, Any], limits_path: Path | None) -> tuple[dict[str, Any
         "anomaly_counts": kinds,
         "first_anomaly": anomalies[0] if anomalies else None,
         "limits": limits,
-        "passed": all(lim["passed"] for lim in limits),
+        # a failed run does not pass a review, whatever its limits say (they held only as far as it flew)
+        "passed": failed is None and all(lim["passed"] for lim in limits),
         "signals": sorted(sig),
     }
     return rep, sig
@@ -639,7 +704,15 @@ def _html(rep: dict[str, Any], plots: list[tuple[str, str]]) -> str:
         for x in rep["limits"]
     )
     first = rep["first_anomaly"]
-    head = (
+    failed = rep["failure"]
+    fail_html = ""
+    if failed:
+        who = f" ({html.escape(failed['process'])})" if failed["process"] else ""
+        fail_html = (
+            f"<p style='background:#fdd;padding:4px'><b>RUN FAILED</b> at {failed['t_s']:.6f} s{who}: "
+            f"{html.escape(failed['error'])}</p>"
+        )
+    head = fail_html + (
         f"<p><b>First anomaly</b>: {first['t_s']:.6f} s, {html.escape(first['kind'])} ({html.escape(first['source'])})"
         f": {html.escape(first['text'])}</p>"
         if first
@@ -669,6 +742,10 @@ def _html(rep: dict[str, Any], plots: list[tuple[str, str]]) -> str:
 
 def _text(rep: dict[str, Any]) -> str:
     lines = [f"{rep['file']}: {rep['scenario']}{'' if rep['complete'] else ' (UNFINISHED log)'}"]
+    failed = rep["failure"]
+    if failed:
+        who = f" ({failed['process']})" if failed["process"] else ""
+        lines.append(f"  RUN FAILED at {failed['t_s']:.6f} s{who}: {failed['error']}")
     if not rep["anomalies"]:
         lines.append("  no anomalies")
     else:
