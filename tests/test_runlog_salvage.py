@@ -485,3 +485,75 @@ def test_salvage_writes_through_a_symlink_and_refuses_what_is_not_a_file(tmp_pat
         r = fswemu("salvage", str(src), str(dst))
         assert r.returncode == 2 and f"{dst}: not a regular file" in r.stderr
     assert fifo.exists() and not fifo.is_file()  # left as it was
+
+
+# ---------------------------------------------------------------------------- damage other than chunks, exit status
+
+
+@pytest.mark.parametrize("opcode", [0x09, 0x0C])
+def test_a_corrupt_attachment_or_metadata_record_is_skipped_and_everything_after_it_recovered(
+    tmp_path: Path, run_data: bytes, opcode: int
+) -> None:
+    records = walk(run_data)
+    bad = next(r for r in records if r.opcode == opcode)
+    damaged = bytearray(run_data)
+    damaged[bad.end - 5] ^= 0x01  # the attachment's data (its CRC catches it) / the metadata's last value byte
+    if opcode == 0x0C:
+        damaged[bad.start + 9] ^= 0x80  # and its name length, so the record no longer parses
+    src, dst = tmp_path / "rot.mcap", tmp_path / "fixed.mcap"
+    src.write_bytes(bytes(damaged))
+    report = salvage(src, dst)
+    assert report.data_section_intact and report.skipped_chunks == []
+    (skip,) = report.skipped_records
+    assert skip["offset"] == bad.start and skip["bytes"] == bad.end - bad.start
+    assert skip["kind"] == ("Attachment" if opcode == 0x09 else "Metadata")
+    # every chunk, after the damage too
+    assert report.messages_recovered == 700 == len(stock_read(dst)["messages"])
+    got = stock_read(dst)
+    assert bad.payload.name not in (got["attachments"] if opcode == 0x09 else got["metadata"])
+    assert len(got["attachments"]) + len(got["metadata"]) == 3  # 2 attachments + 2 metadata, less the bad one
+    assert report.exit_status == 1 and f"{skip['kind']} at offset {bad.start:,}" in str(report)
+
+
+def test_salvage_exit_status_tells_a_complete_recovery_from_a_lossy_one(
+    tmp_path: Path, run_data: bytes, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from tools.runlog.salvage import main_salvage
+
+    records = walk(run_data)
+    chunks = [r for r in records if r.opcode == 0x06]
+    src, dst = tmp_path / "in.mcap", tmp_path / "out.mcap"
+
+    def status(data: bytes) -> int:
+        src.write_bytes(data)
+        rc = salvage(src, dst).exit_status
+        assert main_salvage(str(src), str(dst)) == rc
+        return rc
+
+    # complete: a finished file, a crash's cut anywhere, a power cut's zero-filled tail
+    assert status(run_data) == 0
+    for cut in (len(MAGIC), chunks[3].end, chunks[3].end + 1, (chunks[7].start + chunks[7].end) // 2):
+        assert status(run_data[:cut]) == 0, cut
+    assert status(run_data[: chunks[4].end] + bytes(3000)) == 0
+    # lossy: a corrupt chunk skipped (what it lost is said: messages, topics, log-time span)
+    flipped = bytearray(run_data)
+    flipped[chunks[2].end - 20] ^= 0xFF
+    assert status(bytes(flipped)) == 1
+    text = capsys.readouterr().out
+    lost = sorted(m.log_time for m in chunks[2].messages)
+    assert f"lost log time {lost[0] / 1e9:.3f} s to {lost[-1] / 1e9:.3f} s" in text
+    assert "INCOMPLETE" in text and "exit status 1" in text
+    # lossy: a corrupt length ends the scan with the rest of the file unread
+    bad_len = bytearray(run_data)
+    length = int.from_bytes(bad_len[chunks[5].start + 1 : chunks[5].start + 9], "little")
+    bad_len[chunks[5].start + 1 : chunks[5].start + 9] = (length - 3).to_bytes(8, "little")
+    report = salvage(_write(src, bytes(bad_len)), dst)
+    assert report.stopped_at_damage and report.exit_status == 1 and "LOST" in str(report)
+    # lossy: a non-zero byte after an opcode 0x00 is damage, not a zero-filled tail
+    hole = run_data[: chunks[4].end] + bytes(100) + run_data[chunks[4].end + 100 :]
+    assert status(hole) == 1
+
+
+def _write(path: Path, data: bytes) -> Path:
+    path.write_bytes(data)
+    return path

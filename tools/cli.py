@@ -251,15 +251,9 @@ def _cmd_budget(a: argparse.Namespace) -> int:
 
 
 def _cmd_salvage(a: argparse.Namespace) -> int:
-    from tools.runlog.salvage import SalvageError, salvage
+    from tools.runlog.salvage import main_salvage
 
-    try:
-        report = salvage(Path(a.src), Path(a.dst))
-    except SalvageError as exc:
-        print(f"fswemu salvage: {exc}", file=sys.stderr)
-        return 2
-    print(report)
-    return 0
+    return main_salvage(a.src, a.dst)
 
 
 def _cmd_bench(a: argparse.Namespace) -> int:
@@ -596,7 +590,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="topics, counts, duration and timing summary of a run.mcap",
         description="Topics and message counts, simulated duration, how the run ended (and its warnings), the "
         "timing summary per task and minor frame, bus load and counters, of a run.mcap; a crashed (unfinished) "
-        "log too. Exit 2 when the file is not a fswemu run log.",
+        "log too. Exit 2 when the file is not a fswemu run log, or is damaged anywhere.",
     )
     i.add_argument("mcap", help="run.mcap (or a robot-table summary.json: prints its table)")
     i.add_argument("--json", action="store_true", help="machine-readable output")
@@ -607,7 +601,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="rebuild a complete MCAP from a crashed (truncated) log",
         description="Copy every whole record of a crashed run's log (no footer, a chunk cut short) into a "
         "complete, indexed MCAP that every reader opens; says how many messages it kept and what it dropped. "
-        "DST may be a symlink (written through); it is never SRC.",
+        "DST may be a symlink (written through); it is never SRC. Exit status: 0 everything the source holds was "
+        "recovered (a finished log, or one a crash cut short); 1 the source was damaged and the output lacks some of "
+        "it (the report says which chunks, messages per topic, log-time span); 2 nothing written.",
     )
     s.add_argument("src", help="damaged .mcap")
     s.add_argument("dst", help="repaired .mcap to write")

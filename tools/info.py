@@ -28,8 +28,11 @@ from bus.telemetry import (
     FRM_TARGET_OVERRUN,
 )
 from tools.runlog.reader import (
+    CorruptLogError,
+    LogHealth,
     NotMcapError,
     NotRunLogError,
+    check_log,
     iter_messages,
     log_error_text,
     read_attachments,
@@ -123,6 +126,9 @@ def info(path: Path, *, as_json: bool = False) -> int:
     if path.suffix == ".json":
         from tools.robot_report import print_table_summary
 
+        if not path.exists():
+            print(f"fswemu info: {path}: no such file", file=sys.stderr)
+            return 2
         if path.is_file() and print_table_summary(path, as_json):
             return 0
         print(f"fswemu info: {path}: not a run.mcap (nor a robot-table summary.json)", file=sys.stderr)
@@ -130,15 +136,22 @@ def info(path: Path, *, as_json: bool = False) -> int:
     try:
         summ = read_run_summary(path)
         require_run_log(path, summ)
-    except (FileNotFoundError, NotMcapError, NotRunLogError) as exc:
+        # Every chunk, attachment and metadata record, not only those the figures below read: damage anywhere
+        # must not pass as a healthy log.
+        health = check_log(path)
+    # CorruptLogError: a finished log whose metadata record (read through the index) is damaged
+    except (FileNotFoundError, NotMcapError, NotRunLogError, CorruptLogError) as exc:
         print(f"fswemu info: {log_error_text(path, exc)}", file=sys.stderr)
         return 2
+    if health.damaged:
+        print(f"fswemu info: {path}: damaged log: {_damage_text(health)}", file=sys.stderr)
     try:
         st, meta = stats_from_log(path)
     # a damaged chunk (CorruptLogError is a ValueError), or records that are not what fswemu writes
     except (KeyError, TypeError, IndexError, ValueError) as exc:
-        print(f"fswemu info: {log_error_text(path, exc)}", file=sys.stderr)
-        _print_readable(path, summ)
+        if not health.damaged:  # (else the damage is said above, and this is what it costs)
+            print(f"fswemu info: {log_error_text(path, exc)}", file=sys.stderr)
+        _print_readable(path, summ, health, as_json)
         return 2
     timing = st.summary()
     run = meta.get("run", {})
@@ -147,6 +160,7 @@ def info(path: Path, *, as_json: bool = False) -> int:
     out: dict[str, Any] = {
         "file": str(path),
         "complete": summ.complete,
+        "readable": True,  # the figures below could be computed (false: only what the index says; see damaged)
         # how the run ended: "ok", "failed" (error says why), or null (a crashed log, a replay's log)
         "run_status": ended.get("status"),
         "run_error": None if error in (None, "null") else error,
@@ -177,14 +191,17 @@ def info(path: Path, *, as_json: bool = False) -> int:
         },
         "bus": timing["bus"],
         "counters": st.counters,
+        **_health_json(health),
     }
     robot = robot_section(path, summ.topics)
     if robot is not None:
         out["robot"] = robot
+    status = 2 if health.damaged else 0  # the figures above leave out what the damage holds
     if as_json:
         print(json.dumps(out, indent=2))
-        return 0
+        return status
     print(f"{path}: {'complete' if summ.complete else 'UNFINISHED (crashed run; fswemu salvage can rebuild it)'}")
+    _print_damage(health)
     if out["run_status"] == "failed":
         print(f"  the run FAILED: {out['run_error']}")
     for w in out["run_warnings"]:
@@ -224,12 +241,68 @@ def info(path: Path, *, as_json: bool = False) -> int:
 
             print(f"  robot (residual vibration from {robot['settle_s']} s after each segment's motion):")
             print("    " + table_text([robot]).replace("\n", "\n    "))
-    return 0
+    return status
 
 
-def _print_readable(path: Path, summ: Any) -> None:
+def _health_json(health: LogHealth) -> dict[str, Any]:
+    return {
+        # true: a chunk, attachment or metadata record does not read back (the figures leave out what it holds)
+        "damaged": health.damaged,
+        "damaged_chunks": health.damaged_chunks,
+        "damaged_records": health.damaged_records,
+        # an unfinished log: bytes after the last record read (a crash's torn tail, or everything from the damage)
+        "unread_bytes": health.unread_bytes,
+        "read_stopped": health.read_stopped,
+    }
+
+
+def _damage_text(health: LogHealth) -> str:
+    parts = []
+    if health.damaged_chunks:
+        c = health.damaged_chunks[0]
+        parts.append(
+            f"{len(health.damaged_chunks)} chunk(s) do not read back (first at offset {c['offset']}: {c['reason']})"
+        )
+    if health.damaged_records:
+        r = health.damaged_records[0]
+        parts.append(
+            f"{len(health.damaged_records)} other record(s) do not (first: {r['kind']} at offset {r['offset']}: "
+            f"{r['reason']})"
+        )
+    return "; ".join(parts) + "; fswemu salvage recovers everything else"
+
+
+def _print_damage(health: LogHealth) -> None:
+    for c in health.damaged_chunks:
+        print(
+            f"  DAMAGED chunk at offset {c['offset']} ({c['bytes']} bytes, {', '.join(c['topics']) or 'no index'}): "
+            f"{c['reason']}"
+        )
+    for r in health.damaged_records:
+        print(f"  DAMAGED {r['kind']} at offset {r['offset']} ({r['bytes']} bytes): {r['reason']}")
+    if health.damaged and health.read_stopped is not None:
+        print(
+            f"  read up to the damage only ({health.unread_bytes} bytes after it unread): "
+            "the figures below leave out the rest"
+        )
+
+
+def _print_readable(path: Path, summ: Any, health: LogHealth, as_json: bool) -> None:
     """What the index still says of a log whose records cannot all be read: its topics and message counts."""
+    if as_json:  # --json is read by scripts: JSON or nothing on standard output
+        out = {
+            "file": str(path),
+            "complete": summ.complete,
+            "readable": False,  # the figures of a healthy log (timing, bus, counters) could not be computed
+            "messages": summ.message_count,
+            "topics": dict(sorted(summ.topics.items())),
+            "attachments": sorted(summ.attachment_names),
+            **_health_json(health),
+        }
+        print(json.dumps(out, indent=2))
+        return
     print(f"{path}: {'complete' if summ.complete else 'UNFINISHED'} index, records not all readable; the index says:")
+    _print_damage(health)
     print(f"  {summ.message_count} messages")
     for t, n in sorted(summ.topics.items()):
         print(f"    {t:<32} {n:>9}")

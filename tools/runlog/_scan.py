@@ -10,8 +10,10 @@ A chunk is therefore either reported whole or not at all.
 
 from __future__ import annotations
 
+import struct
 import zlib
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from typing import BinaryIO, NamedTuple
 
 import zstandard
@@ -69,19 +71,32 @@ MessageTuple = tuple[int, int, int, int, bytes]
 
 
 _MESSAGE_FIELDS_UNPACK = MESSAGE_FIELDS.unpack_from
+_INDEX_ENTRY = struct.Struct("<QQ")  # MessageIndex entry: log_time, offset in the chunk's records
+
+# Records a salvage may skip when corrupt but framed: losing one costs only what it holds. Not the Header (what
+# the file is) nor DataEnd (where the data section ends).
+_SKIPPABLE = frozenset({OP_CHUNK, OP_ATTACHMENT, OP_METADATA, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE})
 
 
 class NotMcapError(ValueError):
     """The file does not start with the MCAP magic, so it is not an MCAP file at all."""
 
 
-class SkippedChunk(NamedTuple):
-    """A Chunk record whose framing is intact but whose content is not (CRC mismatch, undecompressable)."""
+@dataclass
+class SkippedChunk:
+    """A record whose framing is intact but whose content is not (CRC mismatch, undecompressable, bad fields).
+
+    Mostly chunks, hence the name; ``kind`` says which record it was (an attachment, a metadata record, ...).
+    """
 
     offset: int  # file offset of the record
     length: int  # whole record, opcode and length prefix included
     reason: str
     counts: dict[int, int]  # channel id -> messages lost, from the MessageIndex records after it (when present)
+    kind: str = "Chunk"
+    # earliest / latest log time of the lost messages, from those message indexes (None without them)
+    start_time: int | None = None
+    end_time: int | None = None
 
 
 class MessageBatch(NamedTuple):
@@ -120,13 +135,15 @@ class Scanner:
     ``materialize``: decode message payloads into :attr:`MessageBatch.messages`; otherwise
     only per-channel counts are produced (chunks are still fully validated).
     ``want_channel``: with ``materialize``, keep only messages on channels it accepts.
-    ``skip_corrupt_chunks``: a corrupt Chunk whose record length still frames it (the next record starts
-    right after it, or the file ends there) is skipped and listed in :attr:`skipped` instead of ending the
-    scan: one flipped bit must not cost everything after it (salvage). Readers keep the default, stopping.
+    ``skip_corrupt_chunks``: a corrupt Chunk (or Attachment, Metadata, Schema, Channel or bare Message)
+    whose record length still frames it (the next record starts right after it, or the file ends there) is
+    skipped and listed in :attr:`skipped` instead of ending the scan: one flipped bit must not cost
+    everything after it (salvage). Readers keep the default, stopping.
 
     After iteration: :attr:`stop_reason`, :attr:`good_end` (offset just past the last intact
     record), :attr:`reached_end` (a DataEnd or Footer was read, so nothing was lost),
-    :attr:`data_crc_ok` and :attr:`header`.
+    :attr:`stopped_at_damage` (the scan ended at a damaged record with more of the file after it, rather
+    than where a crash cut the file), :attr:`data_crc_ok` and :attr:`header`.
     """
 
     def __init__(
@@ -149,6 +166,7 @@ class Scanner:
         self.stop_reason = ""
         self.good_end = 0
         self.reached_end = False
+        self.stopped_at_damage = False
         self.data_crc_ok: bool | None = None
         self.header: HeaderRec | None = None
         self._skip_corrupt_chunks = skip_corrupt_chunks
@@ -181,7 +199,12 @@ class Scanner:
             opcode, length = RECORD_HEAD.unpack(rhead)
             name = OPCODE_NAMES.get(opcode, f"opcode 0x{opcode:02x}")
             if opcode == 0:
-                self.stop_reason = f"invalid opcode 0x00 at offset {pos} (zero-filled or corrupt tail)"
+                zeros = self._zeros_from(pos)
+                # A tail of zeros is what a power cut leaves (blocks allocated, never written): the end of the
+                # recording. A zero byte with data after it is damage.
+                self.stopped_at_damage = not zeros
+                what = "zero-filled tail" if zeros else "corrupt record head; the file goes on after it"
+                self.stop_reason = f"invalid opcode 0x00 at offset {pos} ({what})"
                 return
             if length > remaining - RECORD_HEAD_SIZE:
                 self.stop_reason = (
@@ -195,17 +218,21 @@ class Scanner:
                 return
             if pos == MAGIC_SIZE and opcode != OP_HEADER:
                 self.stop_reason = f"the first record is {name}, not a Header"
+                self.stopped_at_damage = True
                 return
             try:
                 events = self._record(opcode, body, pos, RECORD_HEAD_SIZE + length)
             except (CorruptRecord, _Unsupported) as exc:
                 what = "is corrupt" if isinstance(exc, CorruptRecord) else "cannot be read"
-                if opcode == OP_CHUNK and self._skip_corrupt_chunks and self._framed(pos + RECORD_HEAD_SIZE + length):
-                    self.skipped.append(SkippedChunk(pos, RECORD_HEAD_SIZE + length, f"{what}: {exc}", {}))
+                end = pos + RECORD_HEAD_SIZE + length
+                if opcode in _SKIPPABLE and self._skip_corrupt_chunks and self._framed(end):
+                    self.skipped.append(SkippedChunk(pos, RECORD_HEAD_SIZE + length, f"{what}: {exc}", {}, name))
                     events = []
-                    self._index_at = pos + RECORD_HEAD_SIZE + length
+                    # only a chunk is followed by message indexes that say what it held
+                    self._index_at = end if opcode == OP_CHUNK else -1
                 else:
                     self.stop_reason = f"{name} record at offset {pos} {what}: {exc}"
+                    self.stopped_at_damage = end < size
                     return
             if opcode == OP_MESSAGE_INDEX and self._index_at == pos:
                 # the message indexes a writer puts right after a chunk: what the skipped chunk held
@@ -244,14 +271,31 @@ class Scanner:
             self._f.seek(here)
         return opcode in OPCODE_NAMES and opcode != OP_HEADER and length <= self._size - end - RECORD_HEAD_SIZE
 
+    def _zeros_from(self, pos: int) -> bool:
+        """Whether the file holds nothing but zero bytes from ``pos`` to its end."""
+        here = self._f.tell()
+        try:
+            self._f.seek(pos)
+            while block := self._f.read(1 << 20):
+                if block.count(0) != len(block):
+                    return False
+            return True
+        finally:
+            self._f.seek(here)
+
     def _count_lost(self, body: bytes) -> None:
-        """A MessageIndex right after a skipped chunk: how many messages of which channel the chunk held."""
+        """A MessageIndex right after a skipped chunk: how many messages of which channel the chunk held, and when."""
         if len(body) < 6:
             return
         cid = U16.unpack_from(body, 0)[0]
-        entries = U32.unpack_from(body, 2)[0] // 16  # (log_time u64, offset u64) per message
-        counts = self.skipped[-1].counts
-        counts[cid] = counts.get(cid, 0) + entries
+        n = min(U32.unpack_from(body, 2)[0], len(body) - 6) // 16  # (log_time u64, offset u64) per message
+        skip = self.skipped[-1]
+        skip.counts[cid] = skip.counts.get(cid, 0) + n
+        if n:
+            times = [lt for lt, _off in _INDEX_ENTRY.iter_unpack(body[6 : 6 + 16 * n])]
+            lo, hi = min(times), max(times)
+            skip.start_time = lo if skip.start_time is None else min(skip.start_time, lo)
+            skip.end_time = hi if skip.end_time is None else max(skip.end_time, hi)
 
     # ---------------------------------------------------------------- per record
 

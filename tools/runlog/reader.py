@@ -21,7 +21,7 @@ import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from operator import itemgetter
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 import zstandard
 from mcap.exceptions import McapError
@@ -70,14 +70,16 @@ from ._format import (
     parse_schema,
     parse_statistics,
 )
-from ._scan import MessageBatch, NotMcapError, Scanner, _chunk_records, check_magic, read_batch
+from ._scan import MessageBatch, NotMcapError, Scanner, _chunk_records, _Unsupported, check_magic, read_batch
 
 __all__ = [
     "CorruptLogError",
     "EmptyLogError",
+    "LogHealth",
     "LogSummary",
     "NotMcapError",
     "NotRunLogError",
+    "check_log",
     "iter_messages",
     "read_attachments",
     "read_metadata",
@@ -335,6 +337,7 @@ def iter_topic_data(path: PathLike, topics: Iterable[str]) -> Iterator[tuple[str
         want = {cid: ch.topic for cid, ch in summary.channels.items() if ch.topic in wanted_topics}
         dctx = zstandard.ZstdDecompressor()
         unpack_msg = MESSAGE_HEAD.unpack_from
+        found = dict.fromkeys(want, 0)
         for ci in summary.chunk_indexes:
             ids = [cid for cid in ci.message_index_offsets if cid in want]
             if not ids:
@@ -356,6 +359,7 @@ def iter_topic_data(path: PathLike, topics: Iterable[str]) -> Iterator[tuple[str
                 if len(body) != rlen or rlen % _INDEX_ENTRY.size:
                     raise CorruptLogError(f"{path}: chunk at {ci.chunk_start_offset}: torn message index for {cid}")
                 entries.extend((off, lt, cid) for lt, off in _INDEX_ENTRY.iter_unpack(body))
+                found[cid] += rlen // _INDEX_ENTRY.size
             entries.sort()
             n = len(records)
             for off, lt, cid in entries:
@@ -368,6 +372,16 @@ def iter_topic_data(path: PathLike, topics: Iterable[str]) -> Iterator[tuple[str
                         f"{path}: chunk at {ci.chunk_start_offset}: index entry {off} is not a message of channel {cid}"
                     )
                 yield want[cid], lt, records[off + MESSAGE_HEAD_SIZE : off + RECORD_HEAD_SIZE + ln]
+        # Message indexes carry no CRC: a flipped bit in one's length drops entries, each of which checks out. The
+        # Statistics record (under the summary CRC) counts every message: a shortfall is a damaged index.
+        stats = summary.statistics
+        if stats is not None and stats.channel_message_counts:
+            for cid, n in found.items():
+                if n != stats.channel_message_counts.get(cid, 0):
+                    raise CorruptLogError(
+                        f"{path}: the message indexes of {want[cid]} list {n} messages, the statistics "
+                        f"{stats.channel_message_counts.get(cid, 0)}"
+                    )
 
 
 def _iter_unfinished_file_order(
@@ -596,3 +610,108 @@ def read_metadata(path: PathLike) -> dict[str, dict[str, str]]:
             for event in Scanner(f, size, path=path, materialize=False)
             if isinstance(event, MetadataRec)
         }
+
+
+# ---------------------------------------------------------------- health
+
+
+@dataclass(frozen=True)
+class LogHealth:
+    """Whether every record of a log reads back, checked over the whole file (``check_log``).
+
+    The readers above touch only what they are asked for (the chunks of the wanted topics), so damage elsewhere
+    goes unnoticed by them; this looks at everything.
+    """
+
+    # corrupt chunks: {"offset", "bytes", "reason", "topics": [topics the chunk held, per the index]}
+    damaged_chunks: list[dict[str, Any]]
+    # other corrupt records (attachments, metadata, ...): {"offset", "bytes", "kind", "reason"}
+    damaged_records: list[dict[str, Any]]
+    # unfinished logs: bytes past what the sequential readers read (the first damage or the crash's torn tail)
+    unread_bytes: int
+    read_stopped: str | None  # unfinished logs: where and why the sequential readers stop; None for finished ones
+
+    @property
+    def damaged(self) -> bool:
+        return bool(self.damaged_chunks or self.damaged_records)
+
+
+def check_log(path: PathLike) -> LogHealth:
+    """Check every chunk (decompressed, CRC32), attachment (CRC32) and metadata record of a run log.
+
+    A finished file is checked through its index; an unfinished one is scanned to its end, stepping over damage
+    the way ``salvage`` does, so a hole in the middle of a crashed run's log is reported as one.
+    """
+    f, size = _open(path)
+    with f:
+        summary = _probe_summary(f, size)
+        if summary is not None:
+            return _check_indexed(f, summary)
+        scanner = Scanner(f, size, path=path, materialize=False, skip_corrupt_chunks=True)
+        topic_of: dict[int, str] = {}
+        for event in scanner:
+            if isinstance(event, ChannelRec):
+                topic_of.setdefault(event.id, event.topic)
+        chunks = [
+            {
+                "offset": c.offset,
+                "bytes": c.length,
+                "reason": c.reason,
+                "topics": sorted({topic_of.get(cid, f"channel id {cid}") for cid in c.counts}),
+            }
+            for c in scanner.skipped
+            if c.kind == "Chunk"
+        ]
+        others = [
+            {"offset": c.offset, "bytes": c.length, "kind": c.kind, "reason": c.reason}
+            for c in scanner.skipped
+            if c.kind != "Chunk"
+        ]
+        if scanner.skipped:
+            # the readers do not step over damage: they stop at the first damaged record
+            first = scanner.skipped[0]
+            stopped = f"{first.kind} record at offset {first.offset} {first.reason}"
+            unread = size - first.offset
+        else:
+            stopped = scanner.stop_reason
+            unread = 0 if scanner.reached_end else size - scanner.good_end
+        if scanner.stopped_at_damage:
+            # damage that cannot be stepped over (a corrupt length): the rest of the file is not read
+            rest = size - scanner.good_end
+            others.append({"offset": scanner.good_end, "bytes": rest, "kind": "record", "reason": scanner.stop_reason})
+        return LogHealth(chunks, others, unread, stopped)
+
+
+def _check_indexed(f: BinaryIO, summary: _Summary) -> LogHealth:
+    chunks: list[dict[str, Any]] = []
+    others: list[dict[str, Any]] = []
+    dctx = zstandard.ZstdDecompressor()
+    for ci in summary.chunk_indexes:
+        f.seek(ci.chunk_start_offset)
+        raw = f.read(ci.chunk_length)
+        try:
+            _chunk_records(raw[RECORD_HEAD_SIZE:], dctx)
+        except (CorruptRecord, _Unsupported) as exc:
+            topics = sorted({summary.channels[cid].topic for cid in ci.message_index_offsets})
+            chunks.append(
+                {"offset": ci.chunk_start_offset, "bytes": ci.chunk_length, "reason": str(exc), "topics": topics}
+            )
+    for ai in summary.attachment_indexes:
+        try:
+            raw, length = _read_indexed(f, ai.offset, ai.length, OP_ATTACHMENT)
+            rec = parse_attachment(raw, RECORD_HEAD_SIZE, length, ai.offset, length)
+            if rec.crc_ok is False:
+                raise CorruptRecord("CRC32 mismatch")
+        except (CorruptRecord, CorruptLogError) as exc:
+            others.append(
+                {"offset": ai.offset, "bytes": ai.length, "kind": "Attachment", "reason": f"{ai.name!r}: {exc}"}
+            )
+    for mi in summary.metadata_indexes:
+        try:
+            raw, length = _read_indexed(f, mi.offset, mi.length, OP_METADATA)
+            parse_metadata(raw, RECORD_HEAD_SIZE, length, mi.offset, length)
+        except (CorruptRecord, CorruptLogError) as exc:
+            others.append(
+                {"offset": mi.offset, "bytes": mi.length, "kind": "Metadata", "reason": f"{mi.name!r}: {exc}"}
+            )
+    return LogHealth(chunks, others, 0, None)

@@ -9,8 +9,15 @@ and log times are kept as they were; chunk boundaries are the new writer's own.
 
 A chunk that is corrupt (CRC32 mismatch, undecompressable) but still framed -- its record length
 lands on the next record -- is skipped, and the scan goes on after it: the report lists each one,
-with the messages it held per topic where the message indexes after it say. Any other damage
-(a corrupt length, an attachment, a metadata record) ends the scan there, as a cut does.
+with the messages it held per topic and their log-time span where the message indexes after it say.
+A corrupt attachment, metadata, schema or channel record is skipped the same way. A record whose
+length is corrupt cannot be stepped over: it ends the scan there, as a cut does.
+
+Exit status (:attr:`SalvageReport.exit_status`, what ``fswemu salvage`` returns): 0 when everything the
+source holds was recovered -- a finished file, or one a crash cut short (a torn last record, a zero-filled
+tail: what was never written whole is not in the file to recover); 1 when the source was damaged and the
+output lacks some of what it held (a record skipped, the scan ended at damage before the file's end, or
+the data section's CRC32 disagrees); 2 (``SalvageError``/``OSError``) when nothing was written.
 
 The output is first written beside ``dst`` and renamed into place, so a failed salvage never
 leaves a half-written ``dst``.
@@ -19,6 +26,7 @@ leaves a half-written ``dst``.
 from __future__ import annotations
 
 import os
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -27,7 +35,7 @@ from ._format import AttachmentRec, ChannelRec, MetadataRec, SchemaRec
 from ._scan import MessageBatch, NotMcapError, Scanner
 from .writer import McapWriter
 
-__all__ = ["SalvageError", "SalvageReport", "salvage"]
+__all__ = ["SalvageError", "SalvageReport", "main_salvage", "salvage"]
 
 
 class SalvageError(Exception):
@@ -52,17 +60,35 @@ class SalvageReport:
     warnings: list[str] = field(default_factory=list)
     # corrupt chunks skipped: {"offset", "bytes", "reason", "topics": {topic: messages lost (per the message
     # index after the chunk; empty when there was none)}}
+    # (and "start_time_ns", "end_time_ns": the log-time span of those messages, None without the index)
     skipped_chunks: list[dict[str, Any]] = field(default_factory=list)
+    # other corrupt records skipped (attachments, metadata, schemas, channels): {"offset", "bytes", "kind", "reason"}
+    skipped_records: list[dict[str, Any]] = field(default_factory=list)
+    # the scan ended at a damaged record with more of the file after it (not where a crash cut the file)
+    stopped_at_damage: bool = False
+    data_crc_ok: bool | None = None  # the source's DataEnd CRC32 against its data section (None: none stored/read)
 
     @property
     def bytes_skipped(self) -> int:
-        return sum(int(c["bytes"]) for c in self.skipped_chunks)
+        return sum(int(c["bytes"]) for c in self.skipped_chunks) + sum(int(r["bytes"]) for r in self.skipped_records)
+
+    @property
+    def lost_data(self) -> bool:
+        """Whether the output lacks something the source held (beyond a crash's torn last record)."""
+        return bool(self.skipped_chunks or self.skipped_records or self.stopped_at_damage or self.data_crc_ok is False)
+
+    @property
+    def exit_status(self) -> int:
+        """0: a complete recovery; 1: the source was damaged and something it held is not in the output."""
+        return 1 if self.lost_data else 0
 
     def __str__(self) -> str:
-        if self.data_section_intact and not self.skipped_chunks:
+        if self.data_section_intact and not self.lost_data:
             state = "data section intact, nothing dropped"
         elif self.data_section_intact:
-            state = "data section read to its end, but corrupt chunks skipped (below)"
+            state = "data section read to its end, but damaged records skipped (below)"
+        elif self.stopped_at_damage:
+            state = f"DAMAGED, {self.bytes_dropped:,} bytes after the damage not recovered"
         else:
             state = f"cut off, {self.bytes_dropped:,} trailing bytes dropped"
         lines = [
@@ -81,15 +107,44 @@ class SalvageReport:
                 for topic, n in c["topics"].items():
                     lost[topic] = lost.get(topic, 0) + n
             lines.append(
-                f"  SKIPPED {len(self.skipped_chunks):,} corrupt chunk(s), {self.bytes_skipped:,} bytes; "
+                f"  SKIPPED {len(self.skipped_chunks):,} corrupt chunk(s), "
+                f"{sum(int(c['bytes']) for c in self.skipped_chunks):,} bytes; "
                 + (f"{sum(lost.values()):,} messages lost on {len(lost)} topics" if lost else "messages lost unknown")
             )
             lines += [
                 f"    chunk at offset {c['offset']:,} ({c['bytes']:,} bytes) {c['reason']}" for c in self.skipped_chunks
             ]
             lines += [f"    lost {topic:<{width}}  {n:,}" for topic, n in sorted(lost.items())]
+            span = _span_text(self.skipped_chunks)
+            if span:
+                lines.append(f"    lost log time {span}")
+        if self.skipped_records:
+            lines.append(f"  SKIPPED {len(self.skipped_records):,} other corrupt record(s):")
+            lines += [
+                f"    {r['kind']} at offset {r['offset']:,} ({r['bytes']:,} bytes) {r['reason']}"
+                for r in self.skipped_records
+            ]
+        if self.stopped_at_damage:
+            at = self.source_size - self.bytes_dropped
+            lines.append(
+                f"  LOST: the {self.bytes_dropped:,} bytes from the damaged record at offset {at:,} on were not "
+                "read: whatever they hold is not in the output"
+            )
         lines += [f"  warning: {w}" for w in self.warnings]
+        if self.lost_data:
+            lines.append("  INCOMPLETE: the source was damaged; the output lacks some of what it held (exit status 1)")
         return "\n".join(lines)
+
+
+def _span_text(chunks: list[dict[str, Any]]) -> str:
+    """The log-time span of the messages in skipped chunks, as far as their message indexes say."""
+    starts = [c["start_time_ns"] for c in chunks if c.get("start_time_ns") is not None]
+    ends = [c["end_time_ns"] for c in chunks if c.get("end_time_ns") is not None]
+    if not starts or not ends:
+        return ""
+    unknown = sum(1 for c in chunks if c.get("start_time_ns") is None)
+    note = f" ({unknown} chunk(s) without a message index: their span is unknown)" if unknown else ""
+    return f"{min(starts) / 1e9:.3f} s to {max(ends) / 1e9:.3f} s{note}"
 
 
 def salvage(src: Path, dst: Path) -> SalvageReport:
@@ -205,8 +260,16 @@ def _copy(f: BinaryIO, size: int, src: Path, dst: Path, out: BinaryIO) -> Salvag
             "bytes": c.length,
             "reason": c.reason,
             "topics": {topic_of.get(cid, f"channel id {cid}"): n for cid, n in sorted(c.counts.items())},
+            "start_time_ns": c.start_time,
+            "end_time_ns": c.end_time,
         }
         for c in scanner.skipped
+        if c.kind == "Chunk"
+    ]
+    others = [
+        {"offset": c.offset, "bytes": c.length, "kind": c.kind, "reason": c.reason}
+        for c in scanner.skipped
+        if c.kind != "Chunk"
     ]
     return SalvageReport(
         src=src,
@@ -222,4 +285,18 @@ def _copy(f: BinaryIO, size: int, src: Path, dst: Path, out: BinaryIO) -> Salvag
         stop_reason=scanner.stop_reason,
         warnings=warnings,
         skipped_chunks=skipped,
+        skipped_records=others,
+        stopped_at_damage=scanner.stopped_at_damage,
+        data_crc_ok=scanner.data_crc_ok if not scanner.skipped else None,
     )
+
+
+def main_salvage(src: str, dst: str) -> int:
+    """``fswemu salvage SRC DST``: the report on standard output; returns :attr:`SalvageReport.exit_status`."""
+    try:
+        report = salvage(Path(src), Path(dst))
+    except SalvageError as exc:
+        print(f"fswemu salvage: {exc}", file=sys.stderr)
+        return 2
+    print(report)
+    return report.exit_status
