@@ -3,6 +3,7 @@ sensor faults, and every fault flown end to end (detected, logged, handled, log 
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import subprocess
@@ -351,3 +352,47 @@ def test_a_run_time_overrun_in_lockstep_replays_bit_exact(tmp_path: Path) -> Non
 def test_faults_only_a_case_that_does_not_exist_is_refused(tmp_path: Path) -> None:
     r = fswemu("faults", "--only", "nosuch", "--out", str(tmp_path / "f"), timeout=60)
     assert r.returncode == 2 and "--only nosuch: no such case (cases: drop, corrupt," in r.stderr
+
+
+def test_a_case_whose_run_leaves_no_summary_fails_saying_why_and_the_others_go_on(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # A child that ends without summary.json (killed, refused, an --out it cannot write) used to take the whole
+    # catalogue down with it; here the drop case's child refuses its --set and exits 2 before writing anything.
+    real = fault_tool._run
+
+    def run(out: Path, sets: tuple[str, ...], mode: str, duration_s: float) -> dict[str, object]:
+        return real(out, (*sets, "nosuch.key=1") if out.name == "drop" else sets, mode, duration_s)
+
+    monkeypatch.setattr(fault_tool, "_run", run)
+    results = {r.case.name: r for r in fault_tool.run_catalogue(tmp_path, ["drop", "corrupt"], progress=False)}
+    drop = results["drop"]
+    assert not drop.passed and drop.problems == [
+        "the run failed: fswemu run exited with status 2, no summary.json: "
+        "fswemu run: --set nosuch.key: unknown section 'nosuch'"
+    ]
+    assert results["corrupt"].passed, results["corrupt"].problems
+    assert "FAILED: the run failed" in fault_tool.render_doc(list(results.values()))
+
+
+def test_a_failed_clean_run_fails_its_mode_s_cases_and_the_cli_reports_them(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(fault_tool, "SCENARIO", tmp_path / "gone.toml")  # every child refuses it, writing nothing
+    a = argparse.Namespace(doc=None, only=["drop", "plant_stall_realtime"], out=str(tmp_path / "f"), json=True)
+    assert fault_tool.cmd_faults(a) == 1
+    out = capsys.readouterr()
+    rows = {r["name"]: r for r in json.loads(out.out[: out.out.rindex("]") + 1])}
+    for name, mode in (("drop", "lockstep"), ("plant_stall_realtime", "realtime")):
+        assert not rows[name]["passed"]
+        (why,) = rows[name]["problems"]
+        assert why.startswith(f"not run: the clean {mode} run to compare with failed: fswemu run exited with status 2")
+        assert "gone.toml: scenario file not found" in why
+    assert "FAILED: drop, plant_stall_realtime" in out.err
+
+
+def test_faults_doc_that_cannot_be_written_is_refused_before_the_runs(tmp_path: Path) -> None:
+    for doc, says in ((tmp_path / "no" / "faults.md", "no directory"), (tmp_path, "is a directory")):
+        r = fswemu("faults", "--doc", str(doc), "--out", str(tmp_path / "f"), timeout=60)
+        assert r.returncode == 2 and r.stderr.startswith(f"fswemu faults: --doc {doc}: {says}"), r.stderr
+        assert r.stderr.count("\n") == 1 and not (tmp_path / "f").exists()  # one line, and nothing run

@@ -277,3 +277,18 @@ def test_a_count_or_timeout_that_runs_nothing_is_refused(
 ) -> None:
     assert fuzz.main_fuzz([], cases, 1, timeout_s) == 2
     assert says in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("log", "says"), [("passwd", "not an MCAP file (give a run's run.mcap)"),
+                                           ("missing.mcap", "No such file or directory"),
+                                           (".", "Is a directory")])
+def test_a_seed_log_that_is_not_an_mcap_is_refused_before_any_target_runs(
+    log: str, says: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # it was a NotMcapError traceback from the mcap target's set-up, after every target before it had run
+    (tmp_path / "passwd").write_text("root:x:0:0:root:/root:/bin/sh\n")
+    monkeypatch.setenv("FSWEMU_FUZZ_LOG", str(tmp_path / log))
+    ran: list[str] = []
+    monkeypatch.setattr(fuzz, "run_target", lambda name, *_a, **_k: ran.append(name))
+    assert fuzz.main_fuzz([], 10, 1, 5.0) == 2 and not ran
+    assert capsys.readouterr().err == f"fswemu fuzz: FSWEMU_FUZZ_LOG={tmp_path / log}: {says}\n"

@@ -27,6 +27,7 @@ from bus.faults import OWNER
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "lateral.toml"
 DURATION_S = 3.0
+RUN_TIMEOUT_S = 300.0  # a 3 s case takes a few seconds: this is a hung run
 
 
 @dataclass(frozen=True)
@@ -225,6 +226,15 @@ class CaseResult:
         return not self.problems
 
 
+class RunFailed(Exception):
+    """A case's run left no summary.json to judge it by (killed, refused, its --out not writable): why, in one line."""
+
+
+def _last_line(text: str | None) -> str:
+    lines = [ln.strip() for ln in (text or "").splitlines() if ln.strip()]
+    return lines[-1] if lines else ""
+
+
 def _run(out: Path, sets: Sequence[str], mode: str, duration_s: float) -> dict[str, Any]:
     # the child runs in the repository (cwd=ROOT): a relative --out is the caller's, not the repository's
     out = out.absolute()
@@ -234,8 +244,26 @@ def _run(out: Path, sets: Sequence[str], mode: str, duration_s: float) -> dict[s
     cmd += ["--mode", mode]
     for s in sets:
         cmd += ["--set", s]
-    subprocess.run(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=300, check=False)
-    return dict(json.loads((out / "summary.json").read_text()))
+    try:
+        # stderr kept: when the run leaves no summary.json, its last line is the only account of why
+        # (the runner's children die with it on the timeout's kill: PR_SET_PDEATHSIG)
+        proc = subprocess.run(
+            cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, timeout=RUN_TIMEOUT_S,
+            check=False,
+        )
+    except subprocess.TimeoutExpired:
+        raise RunFailed(f"fswemu run did not finish within {RUN_TIMEOUT_S:g} s and was killed") from None
+    try:
+        summ = json.loads((out / "summary.json").read_text())
+    except (OSError, ValueError) as exc:
+        rc = proc.returncode
+        how = f"was killed by signal {-rc}" if rc is not None and rc < 0 else f"exited with status {rc}"
+        said = _last_line(proc.stderr)
+        why = "no summary.json" if isinstance(exc, FileNotFoundError) else f"summary.json unreadable ({exc})"
+        raise RunFailed(f"fswemu run {how}, {why}" + (f": {said}" if said else "")) from None
+    if not isinstance(summ, dict):
+        raise RunFailed(f"{out / 'summary.json'}: not a JSON object")
+    return summ
 
 
 def _events(mcap: Path) -> dict[str, float]:
@@ -265,16 +293,25 @@ def run_case(case: FaultCase, work: Path, baseline: dict[str, Any], base_digest:
     out = work / case.name
     t0 = time.perf_counter()
     sets = (f"inject=[{_toml_inline(case.fault)}]", *case.sets)
-    summ = _run(out, sets, case.mode, DURATION_S)
     mcap = out / "run.mcap"
+    try:
+        summ = _run(out, sets, case.mode, DURATION_S)
+    except RunFailed as exc:  # nothing to check it by: a failed case, and on with the others
+        return failed_case(case, f"the run failed: {exc}", time.perf_counter() - t0, mcap)
     base = baseline.get("counters", {})
     rose = {
         k: int(v) - int(base.get(k, 0)) for k, v in summ.get("counters", {}).items() if int(v) > int(base.get(k, 0))
     }
-    events = _events(mcap)
-    info = read_summary(mcap)
-    frames_logged = sum(1 for _ in iter_topic_data(mcap, ["/fsw/frame"]))
-    res = CaseResult(case, str(summ.get("status")), rose, events, info.complete, frames_logged, int(summ["frames"]))
+    try:
+        events = _events(mcap)
+        info = read_summary(mcap)
+        frames_logged = sum(1 for _ in iter_topic_data(mcap, ["/fsw/frame"]))
+    except (OSError, ValueError) as exc:  # no log, or not one to read (the readers' errors are ValueErrors)
+        res = failed_case(case, f"its log cannot be read: {exc}", time.perf_counter() - t0, mcap)
+        res.status = str(summ.get("status"))
+        return res
+    frames_run = int(summ.get("frames", 0))
+    res = CaseResult(case, str(summ.get("status")), rose, events, info.complete, frames_logged, frames_run)
     res.wall_s = time.perf_counter() - t0
     res.mcap = mcap
     p = res.problems
@@ -298,6 +335,11 @@ def run_case(case: FaultCase, work: Path, baseline: dict[str, Any], base_digest:
     return res
 
 
+def failed_case(case: FaultCase, why: str, wall_s: float = 0.0, mcap: Path = Path()) -> CaseResult:
+    """A case that could not be judged (its run or its clean run left nothing to check): failed, saying why."""
+    return CaseResult(case, "not run", {}, {}, False, 0, 0, problems=[why], wall_s=wall_s, mcap=mcap)
+
+
 def _toml_inline(d: dict[str, Any]) -> str:
     parts = []
     for k, v in d.items():
@@ -308,21 +350,34 @@ def _toml_inline(d: dict[str, Any]) -> str:
 def run_catalogue(work: Path, only: Sequence[str] = (), progress: bool = True) -> list[CaseResult]:
     work.mkdir(parents=True, exist_ok=True)
     cases = [c for c in CASES if not only or c.name in only or c.fault["kind"] in only]
-    baselines: dict[str, tuple[dict[str, Any], str | None]] = {}
+    baselines: dict[str, tuple[dict[str, Any], str | None] | str] = {}  # a mode's clean run, or why it failed
     results = []
     for i, case in enumerate(cases):
         if case.mode not in baselines:
-            summ = _run(work / f"clean_{case.mode}", (), case.mode, DURATION_S)
-            digest = _traffic_digest(work / f"clean_{case.mode}" / "run.mcap") if case.mode == "lockstep" else None
-            baselines[case.mode] = (summ, digest)
-        base, digest = baselines[case.mode]
+            baselines[case.mode] = _baseline(work, case.mode)
         if progress:
             print(f"  [{i + 1}/{len(cases)}] {case.name} ...", end="", file=sys.stderr, flush=True)
-        r = run_case(case, work, base, digest)
+        clean = baselines[case.mode]
+        if isinstance(clean, str):  # "rose" means against the clean run: without one, nothing can be judged
+            r = failed_case(case, f"not run: the clean {case.mode} run to compare with failed: {clean}")
+        else:
+            r = run_case(case, work, *clean)
         if progress:
             print(" ok" if r.passed else " FAILED: " + "; ".join(r.problems), file=sys.stderr)
         results.append(r)
     return results
+
+
+def _baseline(work: Path, mode: str) -> tuple[dict[str, Any], str | None] | str:
+    """The clean run of ``mode`` (its summary, and its bus traffic's digest in lockstep), or why it failed."""
+    out = work / f"clean_{mode}"
+    try:
+        summ = _run(out, (), mode, DURATION_S)
+        return summ, _traffic_digest(out / "run.mcap") if mode == "lockstep" else None
+    except RunFailed as exc:
+        return str(exc)
+    except (OSError, ValueError) as exc:
+        return f"its log cannot be read: {exc}"
 
 
 def render_doc(results: Sequence[CaseResult]) -> str:
@@ -332,7 +387,10 @@ def render_doc(results: Sequence[CaseResult]) -> str:
         "Generated by `fswemu faults --doc docs/faults.md` from one run of every fault (the table's numbers are",
         "that run's). Each case is a 3 s run of `scenarios/lateral.toml` with one `[[inject]]` entry, started as",
         "a user would; *detected* lists the counters that rose against a clean run, *logged* the events the",
-        "fault produced, *log* whether the MCAP was complete with every minor frame in it.",
+        "fault produced, *log* whether the MCAP was complete with every minor frame in it. A case whose run",
+        "leaves no summary.json (killed, refused, an `--out` it cannot write) fails with the run's exit status",
+        "and last line of stderr, and the other cases still run (those of a mode whose clean run failed: not",
+        "run, saying so).",
         "",
         "## Writing a fault",
         "",
@@ -347,7 +405,9 @@ def render_doc(results: Sequence[CaseResult]) -> str:
         "```",
         "",
         "At run time: `fswemu inject OUT_DIR drop --message AIR_RATES --duration 0.2` (OUT_DIR is the run's",
-        "`--out`; its run.json names the bus socket, its scenario the catalogue whose CAN IDs are hit), or",
+        "`--out`; its run.json names the bus socket, its scenario the catalogue whose CAN IDs are hit; `--dbc`",
+        "is for a bare socket: with OUT_DIR it stands in for the run's DBC if that file is gone, and otherwise",
+        "must give the run's CAN IDs, refused naming the first message that differs), or",
         "MAVLink `MAV_CMD_USER_1` (docs/mavlink.md). Without `--at` the fault starts at once. Kind-specific keys,",
         "each also an inject flag (`delay_ms` is `--delay-ms`, `frames` is `--frames 300,301`): `attempts`",
         "(corrupt, 1..32), `delay_ms` (delay), `id` (babble; past 0x7FF a 29-bit frame's), `node` (bus_off),",
@@ -364,8 +424,10 @@ def render_doc(results: Sequence[CaseResult]) -> str:
         "The owner logs `injected_<kind>` when the fault begins and `fault_end` after (a one-shot fault or a",
         "`plant_stall` of the plant: at its next tick; a `plant_crash` has none, the plant is gone). A fault",
         "belongs to a run: the hub refuses one when no run is on the bus (it would hit the next run at a time of",
-        "the last), or when its owner is not on the bus, or an `--at` already past; the faults still armed when a",
-        "run ends end with it. Times are bounded (at most 1e7 s), an ended run's directory is refused by name.",
+        "the last), or when its owner is not on the bus, or an `--at` already past, and inject given OUT_DIR an",
+        "overrun's `--frames` the run has already started (a refusal is exit 2, as for any bad input; exit 1 is",
+        "no answer from the hub); the faults still armed when a run ends end with it. Times are bounded (at",
+        "most 1e7 s), an ended run's directory is refused by name.",
         "",
         "## The catalogue",
         "",
@@ -454,6 +516,12 @@ def cmd_faults(a: argparse.Namespace) -> int:
         names = ", ".join(c.name for c in CASES)
         print(f"fswemu faults: --only {', '.join(unknown)}: no such case (cases: {names})", file=sys.stderr)
         return 2
+    if a.doc:  # checked before the minute of runs, not after: the table would be lost with it
+        doc = Path(a.doc)
+        if doc.is_dir() or not doc.parent.is_dir():
+            why = "is a directory" if doc.is_dir() else f"no directory {doc.parent} to write it in"
+            print(f"fswemu faults: --doc {a.doc}: {why}", file=sys.stderr)
+            return 2
     results = run_catalogue(Path(a.out).absolute(), a.only)  # relative to where the user is
     if a.doc:
         Path(a.doc).write_text(render_doc(results))

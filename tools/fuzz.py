@@ -60,6 +60,33 @@ class TargetSkipped(Exception):
     """The target cannot run here (what it fuzzes does not exist yet); the message says why."""
 
 
+class FuzzUsageError(Exception):
+    """Bad input to the fuzzer itself (FSWEMU_FUZZ_LOG not a readable MCAP): the one line ``fswemu fuzz`` prints."""
+
+
+def env_seed_log() -> Path | None:
+    """The log FSWEMU_FUZZ_LOG names for the mcap target to mutate (None: record a fresh 1 s one), checked up front:
+    mutating something that is not an MCAP at all fuzzes nothing but the magic check."""
+    name = os.environ.get("FSWEMU_FUZZ_LOG")
+    if not name:
+        return None
+    from tools.runlog._scan import Scanner
+    from tools.runlog.reader import CorruptLogError, NotMcapError
+
+    path = Path(name)
+    try:
+        with open(path, "rb") as f:
+            for _ in Scanner(f, path.stat().st_size, path=path, materialize=False):
+                pass
+    except OSError as exc:
+        raise FuzzUsageError(f"FSWEMU_FUZZ_LOG={name}: {exc.strerror or exc}") from None
+    except NotMcapError:
+        raise FuzzUsageError(f"FSWEMU_FUZZ_LOG={name}: not an MCAP file (give a run's run.mcap)") from None
+    except CorruptLogError as exc:
+        raise FuzzUsageError(f"FSWEMU_FUZZ_LOG={name}: {exc}") from None
+    return path
+
+
 class CaseTimeout(Exception):
     """One case ran longer than the case time limit: a hang, or something unbounded."""
 
@@ -873,7 +900,7 @@ def _prepare_mcap(work: Path) -> Prepared:
     )
     from tools.runlog.salvage import SalvageError, salvage
 
-    seed_log = Path(os.environ.get("FSWEMU_FUZZ_LOG", "")) if os.environ.get("FSWEMU_FUZZ_LOG") else None
+    seed_log = env_seed_log()
     if seed_log is None:
         seed_log = record_seed_log(work / "seed")
     original = seed_log.read_bytes()
@@ -1172,8 +1199,14 @@ def main_fuzz(names: Sequence[str], cases: int, seed: int | None, case_timeout_s
     if unknown:
         print(f"fswemu fuzz: unknown target(s) {', '.join(unknown)}; known: {', '.join(TARGETS)}", file=sys.stderr)
         return 2
+    if "mcap_replay_reader" in (names or TARGETS):
+        try:  # before any target runs: not after the others' half hour
+            env_seed_log()
+        except FuzzUsageError as exc:
+            print(f"fswemu fuzz: {exc}", file=sys.stderr)
+            return 2
     failed = False
-    for name in names or list(TARGETS):
+    for name in dict.fromkeys(names or TARGETS):  # a target named twice would run twice, the same cases again
         res = run_target(name, cases, seed, progress=progress, case_timeout_s=case_timeout_s)
         print(res.line(), flush=True)
         for i, text in enumerate(res.failures, 1):

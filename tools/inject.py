@@ -24,6 +24,7 @@ from bus.wire import PKT_CONTROL, unpack_json
 FLOAT_KEYS = ("bias", "sigma", "delay_ms", "extra_us")
 INT_KEYS = ("attempts", "spread")
 NAME_KEYS = ("message", "signal", "node", "task")
+MAX_TIMEOUT_S = 86400.0  # a day of waiting for the hub: longer is not a wait, it is a hang
 
 
 def add_parser(sub: Any) -> None:
@@ -48,7 +49,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--attempts", type=int, help="corrupt: failed attempts (CRC errors) per frame (default 1)")
     p.add_argument("--extra-us", type=float, dest="extra_us", help="overrun: extra CPU per activation")
     p.add_argument("--spread", type=int, help="sync_noise: largest tick error (default 1000)")
-    p.add_argument("--id", type=lambda s: int(s, 0), dest="babble_id", help="babble: CAN ID of the babble (0)")
+    p.add_argument("--id", type=_can_id_arg, dest="babble_id", help="babble: CAN ID of the babble (0)")
     p.add_argument(
         "--frames",
         type=_frame_list,
@@ -57,10 +58,17 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--dbc",
         help="catalogue the message names come from, for a bus socket CHANNEL (default: the built-in one; "
-        "a run's directory names its own)",
+        "a run's directory names its own: there --dbc stands in for it if its file is gone, and must agree with it)",
     )
     p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the hub's answer")
     p.set_defaults(fn=cmd_inject)
+
+
+def _can_id_arg(text: str) -> int:
+    try:
+        return int(text, 0)
+    except ValueError:  # argparse would name the converter ("invalid <lambda> value"), not what is expected
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a CAN ID (decimal, or 0x hexadecimal)") from None
 
 
 def _frame_list(text: str) -> list[int]:
@@ -93,20 +101,53 @@ def run_resolved(out: Path) -> dict[str, Any] | None:
     return resolved if isinstance(resolved, dict) else None
 
 
-def run_catalogue(resolved: dict[str, Any]) -> Catalogue:
-    """The catalogue the run flies: its own DBC, periods and offsets (its CAN IDs, not the built-in ones)."""
+def run_catalogue(resolved: dict[str, Any], dbc: str | None = None) -> Catalogue:
+    """The catalogue the run flies: its own DBC, periods and offsets (its CAN IDs, not the built-in ones).
+
+    The run names its DBC ([bus] dbc in scenario.resolved.json), so ``dbc`` (``--dbc``) is not needed; it stands
+    in for the run's file when that cannot be read any more (moved, deleted, another checkout), and otherwise
+    must give the same CAN IDs: the run flies the IDs it started with, whatever the user's copy says."""
     from tools.scenario import scenario_catalogue
 
+    named = resolved.get("bus", {}).get("dbc")
     try:
-        cat: Catalogue = scenario_catalogue(resolved)
+        own: Catalogue | None = scenario_catalogue(resolved)
     except CatalogueError as exc:
-        raise FaultError(f"the run's catalogue: {exc}") from None
-    return cat
+        if dbc is None:
+            raise FaultError(
+                f"the run's catalogue: {exc} (give the DBC the run flies with --dbc, as a stand-in for its own)"
+            ) from None
+        own = None
+    if dbc is None and own is not None:
+        return own
+    try:
+        given: Catalogue = scenario_catalogue({**resolved, "bus": {**resolved["bus"], "dbc": dbc}})
+    except CatalogueError as exc:
+        raise FaultError(f"--dbc: {exc}") from None
+    if own is None:
+        return given
+    ids = {m.name: (m.frame_id, m.is_extended) for m in own.messages}
+    theirs = {m.name: (m.frame_id, m.is_extended) for m in given.messages}
+    for name in sorted(ids.keys() | theirs.keys()):
+        if ids.get(name) != theirs.get(name):
+            where = f"this run flies {named} (its scenario.resolved.json, [bus] dbc)"
+            raise FaultError(
+                f"--dbc {dbc}: {name} is {_id_text(theirs.get(name))} there, {_id_text(ids.get(name))} in the "
+                f"catalogue {where}: leave --dbc out, a run's directory brings its own catalogue"
+            )
+    return own
 
 
-def check_against_run(raw: dict[str, Any], out: Path, where: str) -> None:
+def _id_text(key: tuple[int, bool] | None) -> str:
+    if key is None:
+        return "missing"
+    return f"0x{key[0]:08X} (29-bit)" if key[1] else f"0x{key[0]:03X}"
+
+
+def check_against_run(raw: dict[str, Any], out: Path, where: str, catalogue: Catalogue | None = None) -> None:
     """What only the run knows, checked before the fault is sent (the owner would refuse it on its own, but
-    only in its log): the schedule's tasks, the messages its plant sends, the run's end and ticks."""
+    only in its log): the schedule's tasks, the messages its plant sends, the run's end and ticks.
+    ``catalogue``: the run's, if already loaded (``run_catalogue``)."""
     resolved = run_resolved(out)
     if resolved is None:
         return  # an older run directory, or not ours: the hub and the owner still check
@@ -115,7 +156,7 @@ def check_against_run(raw: dict[str, Any], out: Path, where: str) -> None:
     from flight_sw.config import BUS_NODES, EXECUTIVE_SECTION
     from flight_sw.executive.schedule import load_schedule
 
-    cat = run_catalogue(resolved)
+    cat = run_catalogue(resolved) if catalogue is None else catalogue
     ex = validate_section(resolved.get("executive", {}), EXECUTIVE_SECTION, "[executive]")
     tasks = load_schedule(Path(resolved["scenario"]["dir"]) / ex["schedule"], TASK_NAMES).tasks
     messages = [m.name for m in cat.messages]
@@ -190,6 +231,44 @@ def check_scenario_faults(faults: Sequence[Fault], resolved: dict[str, Any], cat
             raise ConfigError(str(exc)) from None
 
 
+class _NoAnswer(Exception):
+    """The hub did not answer a control request (gone, or too slow): what was done is not known."""
+
+
+def _ask(node: BusNode, op: str, timeout_s: float, **req: Any) -> dict[str, Any]:
+    """One control request to the hub and its answer (frames and other nodes' traffic skipped)."""
+    node.control(op, id=op, **{k: v for k, v in req.items() if k != "id"})
+    deadline = time.monotonic() + timeout_s
+    while True:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            raise _NoAnswer(f"no answer from the hub within {timeout_s:g} s")
+        node.settimeout(left)
+        try:
+            pkt = node.recv_packet()
+        except TimeoutError:
+            continue
+        if not pkt:
+            raise _NoAnswer("the hub closed the bus")
+        if pkt[0] == PKT_CONTROL:
+            reply = unpack_json(pkt)
+            if reply.get("id") == op:
+                return dict(reply)
+
+
+def _check_frames_ahead(fault: Fault, bus_ns: Any, tick_ns: int, kind: str) -> None:
+    """An overrun's --frames must lie ahead of the run: a frame already started is never hit."""
+    if not isinstance(bus_ns, int) or isinstance(bus_ns, bool) or bus_ns <= 0:
+        return  # the run has not started: every frame is ahead
+    past = [n for n in fault.params.get("frames") or () if n * tick_ns <= bus_ns]
+    if past:
+        now = bus_ns // tick_ns
+        raise FaultError(
+            f"fswemu inject {kind}: frames = {past[0]} is past: the run is at minor frame {now} "
+            f"({bus_ns / 1e9:g} s); give frames after it"
+        )
+
+
 def fault_table(a: argparse.Namespace) -> dict[str, Any]:
     raw: dict[str, Any] = {"kind": a.kind, "duration_s": a.duration_s}
     if a.at_s is not None:
@@ -214,23 +293,27 @@ def cmd_inject(a: argparse.Namespace) -> int:
         raw = fault_table(a)
         resolved = run_resolved(Path(a.channel)) if Path(a.channel).is_dir() else None
         if resolved is not None:
-            if a.dbc is not None:
-                raise FaultError(f"--dbc: {a.channel} is a run's directory, and the run has its own catalogue")
-            cat = run_catalogue(resolved)  # the run's CAN IDs: a DBC of its own may have moved them
+            cat = run_catalogue(resolved, a.dbc)  # the run's CAN IDs: a DBC of its own may have moved them
         else:
-            cat = load_catalogue(a.dbc)
+            try:
+                cat = load_catalogue(a.dbc)
+            except CatalogueError as exc:
+                raise FaultError(f"--dbc: {exc}") from None
         messages = [m.name for m in cat.messages]
         signals = {m.name: [s.name for s in m.signals if s.name != "counter"] for m in cat.messages}
         fault = parse_fault(raw, f"fswemu inject {a.kind}", messages=messages, signals=signals)
         if not a.timeout > 0:
             raise FaultError(f"--timeout {a.timeout:g}: must be more than 0 s (the request goes out in any case)")
+        if not a.timeout <= MAX_TIMEOUT_S:  # a socket's timeout is a C timeval: inf or 1e300 does not fit
+            raise FaultError(f"--timeout {a.timeout:g}: must be at most {MAX_TIMEOUT_S:g} s")
         channel = resolve_channel(a.channel)
         if Path(a.channel).is_dir():
-            check_against_run(raw, Path(a.channel), f"fswemu inject {a.kind}")
+            check_against_run(raw, Path(a.channel), f"fswemu inject {a.kind}", cat if resolved is not None else None)
             if (Path(a.channel) / "summary.json").exists():
                 raise FaultError(f"{a.channel}: that run has ended (its summary.json is written): nothing to inject")
     except (FaultError, ValueError) as exc:
-        print(f"fswemu inject: {exc}", file=sys.stderr)
+        text = str(exc)  # a fault's own checks already say "fswemu inject KIND: ..."
+        print(text if text.startswith("fswemu inject") else f"fswemu inject: {text}", file=sys.stderr)
         return 2
     req: dict[str, Any] = {"fault": raw, "id": "inject"}
     if resolved is not None or a.dbc is not None:
@@ -247,30 +330,24 @@ def cmd_inject(a: argparse.Namespace) -> int:
         print(f"fswemu inject: {exc}", file=sys.stderr)
         return 2
     try:
-        node.control("inject", **req)
-        deadline = time.monotonic() + a.timeout
-        while True:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                print(f"fswemu inject: no answer from the hub within {a.timeout:g} s", file=sys.stderr)
-                return 1
-            node.settimeout(left)
-            try:
-                pkt = node.recv_packet()
-            except TimeoutError:
-                continue
-            if not pkt:
-                print("fswemu inject: the hub closed the bus", file=sys.stderr)
-                return 1
-            if pkt[0] == PKT_CONTROL:
-                reply = unpack_json(pkt)
-                if reply.get("id") == "inject":
-                    break
+        if resolved is not None and fault.params.get("frames"):
+            # the executive takes frames it has already run and never hits them: the bus's time says which
+            stats = _ask(node, "stats", a.timeout)
+            _check_frames_ahead(fault, stats.get("last_end_ns"), int(resolved["run"]["tick_ns"]), a.kind)
+        reply = _ask(node, "inject", a.timeout, **req)
+    except _NoAnswer as exc:
+        print(f"fswemu inject: {exc}", file=sys.stderr)
+        return 1
+    except FaultError as exc:
+        print(f"fswemu inject: {exc}", file=sys.stderr)
+        return 2
     finally:
         node.close()
     if not reply.get("ok"):
+        # nothing was armed, and why is the request's (past --at, no such node, no run on the bus): as for a
+        # request refused before it was sent; 1 stays for an answer that never came (the outcome unknown)
         print(f"fswemu inject: refused: {reply.get('error')}", file=sys.stderr)
-        return 1
+        return 2
     owner = reply.get("owner", fault.owner)
     when = f" from {reply['at_s']:g} s" if "at_s" in reply else ""
     print(f"fswemu inject: {fault.describe()} handed to the {owner}{when}")
