@@ -516,3 +516,49 @@ def test_the_measured_cost_model_gets_no_onboard_default_gate(tmp_path: Path) ->
     _rc, rep = _budget(mcap)
     sources = {v["source"] for v in rep["verdicts"]}  # type: ignore[attr-defined]
     assert sources and not any("onboard computer" in s for s in sources)
+
+
+def test_budget_and_summary_json_give_a_changed_budget_the_same_answer() -> None:
+    # A BUD_* PARAM_SET in mid-run (300 -> 5000 -> 1000 µs), then a safe-mode-skipped activation: `fswemu budget`
+    # said budget_us 5000 (the largest), summary.json 1000 (the last): two answers for one run.
+    from bus.telemetry import ACT_SAFE_SKIPPED
+    from tools.budget import TaskData, add_timing_record, report
+    from tools.runstats import RunStats
+
+    recs = [(300.0, False)] * 3 + [(5000.0, False)] * 3 + [(1000.0, False)] * 3 + [(1000.0, True)]
+    tasks: dict[str, TaskData] = {}
+    stats = RunStats()
+    for k, (b, skipped) in enumerate(recs):
+        add_timing_record(tasks, {"task": "lateral_law", "frame": k, "budget_us": b, "safe_mode_skipped": skipped,
+                                  "exec_wall_us": 50.0, "exec_cpu_us": 50.0, "exec_target_us": 0.0})
+        stats.add_activation("lateral_law", 50_000, 50_000, round(b * 1000), ACT_SAFE_SKIPPED if skipped else 0)
+    t = report(_synthetic_run(dict(tasks), n=len(recs)), {})["tasks"]["lateral_law"]  # type: ignore[arg-type]
+    s = stats.summary()["tasks"]["lateral_law"]
+    assert t["budget_us"] == s["budget_us"] == 5000.0  # the largest, in both
+    assert t["budget_range_us"] == s["budget_range_us"] == [300.0, 5000.0]
+    assert t["budget_last_us"] == s["budget_last_us"] == 1000.0  # in force at the end
+    assert [g["budget_us"] for g in t["per_budget"]] == [300.0, 1000.0, 5000.0]
+
+
+def test_a_log_without_frame_records_leaves_the_frame_limits_unchecked() -> None:
+    # It failed "frame minor frame: utilisation_pct (p99) = None not <= 100.0" and passed "skipped = 0" of 0 frames.
+    from tools.budget import TaskData, _text, report
+
+    rep = report(_synthetic_run({"law": TaskData(budget_us=5.0)}, n=0), {})  # type: ignore[arg-type]
+    assert rep["passed"] and not [v for v in rep["verdicts"] if v["kind"] == "frame"]
+    frame = {v["limit"]: v["reason"] for v in rep["not_checked"] if v["kind"] == "frame"}
+    assert set(frame) == {"utilisation_pct (p99)", "skipped", "safe_mode"}
+    assert all("no minor-frame records" in r for r in frame.values())
+    assert "not checked: frame minor frame: utilisation_pct (p99) (schedule): no minor-frame records" in _text(rep)
+
+
+def test_a_margin_limit_on_a_task_with_a_zero_budget_is_not_checked_not_failed_on_none() -> None:
+    from tools.budget import TaskData, report
+
+    n = 300
+    td = TaskData(frame=list(range(n)), releases=list(range(n)), wall=[20.0] * n, cpu=[20.0] * n,
+                  target=[0.0] * n, budget_us=0.0, budgets=[0.0] * n)
+    rep = report(_synthetic_run({"hk": td}), {"tasks": {"hk": {"margin_pct": 10.0}}})  # type: ignore[arg-type]
+    assert not [v for v in rep["verdicts"] if v["limit"] == "margin_pct"]  # type: ignore[index]
+    (v,) = [v for v in rep["not_checked"] if v["limit"] == "margin_pct"]  # type: ignore[index]
+    assert v["name"] == "hk" and v["reason"] == "its budget is 0 µs"

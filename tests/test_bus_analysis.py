@@ -357,3 +357,23 @@ def test_the_analysis_says_where_its_wcrt_bounds_nothing() -> None:
     slow = _analysis(SCENARIOS / "all.toml", ["executive.cpu_scale=50"])
     assert all(m["no_bound"] for m in slow["messages"].values())
     assert slow["messages"]["ACCEL_CMD"]["no_bound"] == slow["messages"]["ACCEL_CMD"]["reason"]
+
+
+def test_a_message_queued_while_the_previous_tick_is_still_on_the_wire_has_no_bound(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    # lateral at a 1 kHz minor frame: the tick with the 10 ms sensors and ACCEL_CMD ends at 1,350 µs, so the next
+    # tick's SYNC, ATT_REF and FRAME_DONE wait behind its leftover whatever their IDs (the hub's packet order).
+    # SYNC's R = 270 µs was reported as a bound; the sensors, queued on a tick the bus is idle at, keep theirs.
+    sets = [f"executive.schedule={json.dumps(str(SCENARIOS.parent / 'schedules' / 'bench_1khz.toml'))}"]
+    a = _analysis(SCENARIOS / "lateral.toml", sets)
+    assert a["lockstep"]["fits"] is False
+    m = a["messages"]
+    for name in ("SYNC", "ATT_REF", "FRAME_DONE"):
+        assert m[name]["no_bound"] and "does not fit in the 1000 µs minor frame" in m[name]["no_bound"], name
+    for name in ("PILOT_INPUT", "AIR_RATES", "AIR_DATA", "ACCEL_CMD"):
+        assert m[name]["no_bound"] is None, name
+    main_bus_analyze(str(SCENARIOS / "lateral.toml"), sets=sets)
+    out = capsys.readouterr().out
+    assert "no bound: SYNC, ATT_REF, FRAME_DONE: lockstep: a tick's traffic" in out
+    assert next(ln for ln in out.splitlines() if ln.startswith("SYNC ")).endswith("no bound")

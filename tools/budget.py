@@ -5,7 +5,8 @@ Read from the log alone (the schedule table and the scenario are attachments of 
 
 - per task: activations, execution time min/mean/p99/p99.9/max on each clock (wall and thread CPU of this
   host; and the onboard computer's when the run emulated one, ``executive.cost_model``/``cpu_scale``),
-  budget, margin (budget - time of the tightest activation), overruns; each activation against the budget
+  budget (the largest over the run, as summary.json's; ``budget_last_us`` the one in force at the end when it
+  varied), margin (budget - time of the tightest activation), overruns; each activation against the budget
   of its own record (two activities of one task, a BUD_* change);
 - per minor frame: the utilisation histogram, the worst frame and what ran in it;
 - per rate group: slips (releases in a frame that started late, or was skipped);
@@ -77,6 +78,9 @@ class TaskData:
     target: list[float] = field(default_factory=list)
     budget_us: float = 0.0
     budgets: list[float] = field(default_factory=list)  # per activation, from its own record (BUD_* may change it)
+    last_budget_us: float | None = None  # the last record's, safe-mode-skipped ones included (summary.json's too)
+    budget_lo_us: float | None = None  # the range over every record, safe-mode-skipped ones included
+    budget_hi_us: float | None = None
     slices: int = 0
     deadline_misses: int = 0
     safe_skipped: int = 0
@@ -137,6 +141,31 @@ def load_run(path: Path) -> RunData:
         raise BudgetError(log_error_text(path, exc)) from None
 
 
+def add_timing_record(tasks: dict[str, TaskData], m: dict[str, Any]) -> None:
+    """One /fsw/timing record into its task's data."""
+    td = tasks.get(m["task"])
+    if td is None:
+        td = tasks[m["task"]] = TaskData(budget_us=float(m["budget_us"]))
+    bud = float(m["budget_us"])
+    td.last_budget_us = bud
+    td.budget_lo_us = bud if td.budget_lo_us is None else min(td.budget_lo_us, bud)
+    td.budget_hi_us = bud if td.budget_hi_us is None else max(td.budget_hi_us, bud)
+    if m["safe_mode_skipped"]:
+        td.safe_skipped += 1
+        return
+    td.frame.append(m["frame"])
+    td.wall.append(m["exec_wall_us"])
+    td.cpu.append(m["exec_cpu_us"])
+    td.target.append(m["exec_target_us"])
+    td.budgets.append(bud)
+    if m.get("slice"):
+        td.slices += 1
+    else:
+        td.releases.append(m["frame"])
+    if m.get("deadline_missed"):
+        td.deadline_misses += 1
+
+
 def _load_run(path: Path) -> RunData:
     summ = read_run_summary(path)
     meta = read_metadata(path)
@@ -158,23 +187,7 @@ def _load_run(path: Path) -> RunData:
     frame_recs = msgspec.json.decode(b"[" + b",".join(raw["/fsw/frame"]) + b"]")
     del raw
     for m in timing:
-        td = tasks.get(m["task"])
-        if td is None:
-            td = tasks[m["task"]] = TaskData(budget_us=float(m["budget_us"]))
-        if m["safe_mode_skipped"]:
-            td.safe_skipped += 1
-            continue
-        td.frame.append(m["frame"])
-        td.wall.append(m["exec_wall_us"])
-        td.cpu.append(m["exec_cpu_us"])
-        td.target.append(m["exec_target_us"])
-        td.budgets.append(float(m["budget_us"]))
-        if m.get("slice"):
-            td.slices += 1
-        else:
-            td.releases.append(m["frame"])
-        if m.get("deadline_missed"):
-            td.deadline_misses += 1
+        add_timing_record(tasks, m)
     for m in frame_recs:
         frames.append(
             (
@@ -321,14 +334,19 @@ def report(run: RunData, limits: dict[str, Any]) -> dict[str, Any]:
         b = np.asarray(td.budgets, dtype=float) if len(td.budgets) == v.size else np.full(v.size, td.budget_us)
         margins = b - v
         pos = b > 0
+        # budget_us and budget_range_us: over every record of the task, as summary.json (tools/runstats.py) has them
+        # (the schedule's when the log has none); budget_us is the largest: with two activities "the last" would
+        # be whichever ran last. budget_last_us: the one in force at the end, when it varied (a BUD_* change).
+        lo = td.budget_lo_us if td.budget_lo_us is not None else (float(b.min()) if v.size else td.budget_us)
+        hi = td.budget_hi_us if td.budget_hi_us is not None else (float(b.max()) if v.size else td.budget_us)
         t_out: dict[str, Any] = {
             "activations": int(v.size),
             "slices": td.slices,
             "deadline_misses": td.deadline_misses,
             "safe_mode_skipped": td.safe_skipped,
-            # the largest when it varies (budget_range_us gives both ends)
-            "budget_us": float(b.max()) if v.size else td.budget_us,
-            "budget_range_us": [float(b.min()), float(b.max())] if v.size else [td.budget_us, td.budget_us],
+            "budget_us": hi,
+            "budget_range_us": [lo, hi],
+            **({"budget_last_us": td.last_budget_us if td.last_budget_us is not None else hi} if lo != hi else {}),
             "wall_us": _stats(arrays["wall"]),
             "cpu_us": _stats(arrays["cpu"]),
             **({"target_us": _stats(arrays["target"])} if clock == "target" else {}),
@@ -549,28 +567,33 @@ def _verdicts(
             elif k == "max_us":
                 add("task", name, k, st["max"], bound, True, s)
             elif k == "margin_pct":
-                add("task", name, k, t["margin_pct"], bound, False, s)
+                if t["margin_pct"] is None:  # a margin is a share of the budget: none to take of 0 µs
+                    not_checked("task", name, k, bound, s, "its budget is 0 µs")
+                else:
+                    add("task", name, k, t["margin_pct"], bound, False, s)
             elif k in ("overruns", "target_overruns", "deadline_misses"):
                 add("task", name, k, float(t[k]), bound, True, s)
     fl = limits.get("frame", {})
     bound = fl.get("utilisation_pct", float(run.schedule.get("max_utilisation_pct", 100.0)))
     # the same reasoning as the tasks' defaults
     stat = "max" if "utilisation_pct" in fl or clock == "target" else "p99"
-    add(
-        "frame",
-        "minor frame",
-        "utilisation_pct" if stat == "max" else "utilisation_pct (p99)",
-        frame["utilisation_pct"][stat],
-        bound,
-        True,
-        "limits file" if "utilisation_pct" in fl else "schedule",
-    )
+    util_limit = "utilisation_pct" if stat == "max" else "utilisation_pct (p99)"
+    util_src = "limits file" if "utilisation_pct" in fl else "schedule"
+    # No utilisation when no frame ran: "None not <= 100" would fail the run for what it does not show
+    no_frames = "no minor-frame records in the log (/fsw/frame)" if not frame["frames"] else None
+    if frame["utilisation_pct"][stat] is None:
+        not_checked("frame", "minor frame", util_limit, bound, util_src, no_frames or "no minor frame ran")
+    else:
+        add("frame", "minor frame", util_limit, frame["utilisation_pct"][stat], bound, True, util_src)
     if onboard:
         src = "onboard computer (lockstep)"
         if clock != "target" and frame["target_utilisation_max_pct"] is not None:
             add("frame", "minor frame", "target_utilisation_pct", frame["target_utilisation_max_pct"], bound, True, src)
-        add("frame", "minor frame", "skipped", float(frame["skipped"]), 0.0, True, src)
-        add("frame", "minor frame", "safe_mode", float(frame["safe_mode"]), 0.0, True, src)
+        for limit in ("skipped", "safe_mode"):
+            if no_frames:
+                not_checked("frame", "minor frame", limit, 0.0, src, no_frames)
+            else:
+                add("frame", "minor frame", limit, float(frame[limit]), 0.0, True, src)
     # the run itself: a gate must not pass a run that crashed or failed on the strength of what it did log
     out.append(_run_verdict("log", "complete", run.complete, "the log is unfinished (the run crashed)"))
     out.append(

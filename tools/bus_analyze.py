@@ -41,7 +41,9 @@ the emulation, tick by tick, valid while every tick's traffic ends before the ne
 (``hub_order_ok``). When it does not, the hub serves the frames left waiting before the next
 tick's, whatever their identifiers (it times packets in the order they arrive, bus/model.py).
 Measured latencies can then exceed the classic bounds: SYNC, whose bound is a blocking frame
-plus its own, waits for the whole leftover.
+plus its own, waits for the whole leftover. Such messages, those queued on a tick that finds the bus
+still busy when the ticks are played one after the other with the leftover carried over, get
+``no_bound`` (the others' ticks start on an idle bus, as when every tick fits).
 
 Without a scenario: every periodic catalogue message at its catalogue period, no jitter.
 """
@@ -396,12 +398,14 @@ class _Rounds:
     response_ns: dict[str, int]  # per message: latest delivery after the tick
     latency_ns: dict[str, int]  # per message: latest delivery after its queuing (what the hub measures)
     fits: bool  # every tick's traffic over before the next tick: the premise of all of the above
+    # When it does not fit: the messages queued in a tick that finds the bus still busy (None: every message)
+    spilled: frozenset[str] | None = frozenset()
 
     def schedulable(self, timings: Sequence[MessageTiming]) -> bool:
         return self.fits and all(self.response_ns.get(t.name, 0) <= t.deadline for t in timings)
 
 
-def _rounds(tr: _Traffic, o: _Outcome, bitrate: int, data_bitrate: int) -> _Rounds | None:
+def _rounds(tr: _Traffic, o: _Outcome, bitrate: int, data_bitrate: int, spill: bool = False) -> _Rounds | None:
     """Each tick's frames one after the other, as the hub times them, the bus idle at the tick.
 
     In lockstep the plant's frames of tick k are queued at t_k in one packet and the flight software's
@@ -432,24 +436,58 @@ def _rounds(tr: _Traffic, o: _Outcome, bitrate: int, data_bitrate: int) -> _Roun
                 sends[k].append((t_cpu + tr.injected_ns, by_name[s.spec.name].rank, s.spec.name))
     resp: dict[str, int] = {}
     lat: dict[str, int] = {}
-    end = 0
-    for k in range(cycle):
-        free = 0
+
+    def play(k: int, busy: int, record: bool) -> tuple[int, list[str]]:
+        """Tick k's traffic with the bus busy until ``busy`` after the tick: when it ends, and what it queued."""
+        free = busy
+        queued = []
         for s in plant:
             name = s.spec.name
             if s.per_tick or (k - phase[name]) % every[name] == 0:
                 free += s.copies * frame[name]
-                resp[name] = max(resp.get(name, 0), free)
-                lat[name] = resp[name]
+                queued.append(name)
+                if record:
+                    resp[name] = max(resp.get(name, 0), free)
+                    lat[name] = resp[name]
         ready = free
         late = lateness[k % n_exec] if lateness else 0
         # The hub puts a packet's frames on the wire by queuing time, then identifier (bus/model.py).
         for tq, _rank, name in sorted((max(late + t, ready), r, n) for t, r, n in sends[k % n_exec]):
             free = max(tq, free) + frame[name]
-            resp[name] = max(resp.get(name, 0), free)
-            lat[name] = max(lat.get(name, 0), free - tq)
-        end = max(end, free)
-    return _Rounds(end, resp, lat, end <= tick)
+            queued.append(name)
+            if record:
+                resp[name] = max(resp.get(name, 0), free)
+                lat[name] = max(lat.get(name, 0), free - tq)
+        return free, queued
+
+    end = max(play(k, 0, True)[0] for k in range(cycle))
+    fits = end <= tick
+    spilled: frozenset[str] | None = frozenset()
+    if not fits and spill:
+        spilled = _spilled(play, cycle, tick)
+    return _Rounds(end, resp, lat, fits, spilled)
+
+
+def _spilled(play: Callable[[int, int, bool], tuple[int, list[str]]], cycle: int, tick: int) -> frozenset[str] | None:
+    """The messages queued in a tick that finds the bus still busy with earlier ticks' frames; None: every one
+    (the leftover grows from cycle to cycle).
+
+    The hub sends those leftover frames first, whatever their identifiers, which no response-time analysis of
+    arbitrating nodes models. The traffic played is an upper bound (every resumable output in every frame, the
+    cost model's bounds), and a tick ends no earlier for more or later frames, so a tick found idle here is.
+    """
+    names: set[str] = set()
+    carry = 0
+    for _ in range(4):  # a carry that settles does so in the first passes; one that does not keeps growing
+        start = carry
+        for k in range(cycle):
+            end, queued = play(k, carry, False)
+            if carry > 0:
+                names.update(queued)
+            carry = max(0, end - tick)
+        if carry <= start:
+            return frozenset(names)
+    return None
 
 
 def _bisect_scale(ok: Callable[[float], bool], scale: float, lo: float) -> float | None:
@@ -511,7 +549,7 @@ CPU_UNBOUNDED = "the onboard CPU's cost exceeds the minor frames: queuing time u
 
 
 def _message_dict(
-    r: MessageResult, t: MessageTiming, cpu_unbounded: bool, rounds: _Rounds | None, mode: str
+    r: MessageResult, t: MessageTiming, cpu_unbounded: bool, rounds: _Rounds | None, mode: str, o_tick_us: float = 0
 ) -> dict[str, Any]:
     unbounded = cpu_unbounded and r.sender == "FSW"
     exact = rounds is not None and rounds.fits  # the lockstep figures hold only then
@@ -527,6 +565,14 @@ def _message_dict(
         no_bound = "the onboard CPU's cost exceeds the minor frames: the hub times the late software frames first"
     elif mode not in ("lockstep", "catalogue"):
         no_bound = f"mode {mode}: frames are queued at the host's times and timed in arrival order (no bound)"
+    elif rounds is not None and not rounds.fits and (rounds.spilled is None or r.name in rounds.spilled):
+        # The analysis assumes every pending frame arbitrates; the hub sends a packet still waiting at the next
+        # tick before that tick's frames whatever their identifiers, so R may be exceeded (SYNC by the leftover).
+        no_bound = (
+            f"lockstep: a tick's traffic (up to {rounds.end_ns / 1e3:g} µs) does not fit in the {o_tick_us:g} µs "
+            "minor frame and this message is queued while the hub still sends the previous tick's frames"
+            + (" (the leftover grows)" if rounds.spilled is None else "")
+        )
     return {
         "id": f"{r.can_id:#x}",
         "can_id": r.can_id,
@@ -572,10 +618,12 @@ def analyze_traffic(
     _check_options(br, dbr, period_scale)
     kw: dict[str, Any] = {"fd": fd, "bitrate": br, "data_bitrate": dbr, "errors": errors}
     o = _run(tr, scale=period_scale, **kw)
-    rounds = _rounds(tr, o, br, dbr)
+    rounds = _rounds(tr, o, br, dbr, spill=True)
     by_name = {t.name: t for t in o.timings}
+    tick_us = (o.tick_ns or 0) / 1e3
     messages = {
-        r.name: _message_dict(r, by_name[r.name], o.lateness is None, rounds, tr.mode) for r in o.analysis.results
+        r.name: _message_dict(r, by_name[r.name], o.lateness is None, rounds, tr.mode, tick_us)
+        for r in o.analysis.results
     }
     notes = list(tr.notes)
     if rounds is not None and not rounds.fits:
@@ -679,6 +727,8 @@ def format_table(d: dict[str, Any]) -> str:
         flag = ""
         if not m["schedulable"]:
             flag = "  MISS" + (f" ({m['reason']})" if m["reason"] != "misses its deadline" else "")
+        elif m.get("no_bound"):
+            flag = "  no bound"
         lines.append(
             f"{name:<15} {m['id']:>6} {m['sender']:<5} {m['period_ms']:>9g} {m['c_us']:>7.1f} {m['offset_us']:>7.1f} "
             f"{m['jitter_us']:>7.1f} {m['blocking_us']:>6.1f} {num(m['wcrt_us'], 9)} {m['deadline_us']:>9.1f} "
@@ -709,6 +759,12 @@ def format_table(d: dict[str, Any]) -> str:
             f"lockstep: the busiest tick's traffic ends {ls['round_end_us']:g} µs after the tick, {fits} the "
             f"{d['tick_ms'] * 1000:g} µs minor frame{down}"
         )
+    # one line per reason: why these R bound nothing the run measures (the MISS reasons are on their rows)
+    unbounded: dict[str, list[str]] = {}
+    for name, m in d["messages"].items():
+        if m.get("no_bound") and m["no_bound"] != m["reason"]:
+            unbounded.setdefault(m["no_bound"], []).append(name)
+    lines += [f"no bound: {', '.join(names)}: {why}" for why, names in unbounded.items()]
     lines += [f"note: {n}" for n in d["notes"]]
     return "\n".join(lines)
 

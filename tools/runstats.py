@@ -47,9 +47,10 @@ def _pcts(
 
 @dataclass
 class TaskStats:
-    budget_ns: int = 0  # the last activation's
+    budget_ns: int = 0  # the last record's (safe-mode-skipped ones included): what a PARAM_SET left in force
     budget_lo_ns: int = 0  # and the range over the run: a task in two activities, or a budget changed from the ground
     budget_hi_ns: int = 0
+    records: int = 0  # activations and safe-mode-skipped ones: a budget of 0 is a budget
     activations: int = 0
     overruns: int = 0
     target_overruns: int = 0
@@ -101,12 +102,12 @@ class RunStats:
         self, name: str, wall_ns: int, cpu_ns: int, budget_ns: int, flags: int, target_ns: int = 0
     ) -> None:
         t = self.task(name)
-        if not t.budget_hi_ns:
+        if not t.records:
             t.budget_lo_ns = t.budget_hi_ns = budget_ns
-        elif budget_ns < t.budget_lo_ns:
-            t.budget_lo_ns = budget_ns
-        elif budget_ns > t.budget_hi_ns:
-            t.budget_hi_ns = budget_ns
+        else:
+            t.budget_lo_ns = min(t.budget_lo_ns, budget_ns)
+            t.budget_hi_ns = max(t.budget_hi_ns, budget_ns)
+        t.records += 1
         t.budget_ns = budget_ns
         if flags & ACT_SAFE_SKIPPED:
             t.safe_skipped += 1
@@ -179,7 +180,9 @@ class RunStats:
         for name, t in self.tasks.items():
             tasks[name] = {
                 "activations": t.activations,
-                "budget_us": t.budget_ns / 1000,
+                # The largest, as ``fswemu budget`` reports it: with two activities "the last" would be whichever
+                # ran last. Each activation's overrun is still against its own budget (the executive's flag).
+                "budget_us": (t.budget_hi_ns if t.records else t.budget_ns) / 1000,  # the schedule's: never ran
                 "exec_us": _pcts(t.wall, 1e-3),
                 "cpu_us": _pcts(t.cpu, 1e-3),
                 "overruns": t.overruns,
@@ -191,8 +194,8 @@ class RunStats:
                 # A resumable activity: every slice above is one activation; these say how the jobs went.
                 tasks[name].update({"slices": t.slices, "jobs_completed": t.jobs, "deadline_misses": t.deadline_misses})
             if t.budget_lo_ns != t.budget_hi_ns:
-                # overruns are each activation's against its own budget (the executive's flag); budget_us is the last
                 tasks[name]["budget_range_us"] = [t.budget_lo_ns / 1000, t.budget_hi_ns / 1000]
+                tasks[name]["budget_last_us"] = t.budget_ns / 1000  # in force at the end (a BUD_* change)
         util = array("q", self.frame_cpu if self.overrun_clock == "cpu" else self.frame_wall)
         period = self.period_ns or 1
         return {
