@@ -91,6 +91,49 @@ def test_rerun_reproduces_a_case_bit_for_bit(campaign: Path) -> None:
     assert "fswemu run" in r.stdout  # how to fly it again with full logging
 
 
+@pytest.mark.parametrize(("workers", "where"), [("1", "on this process"), ("2", "on 2 local workers")])
+def test_rerun_flies_its_modes_on_the_workers_asked(campaign: Path, workers: str, where: str) -> None:
+    """--rerun used to fly its modes one after the other in this process, whatever --workers said."""
+    r = fswemu("mc", "--rerun", str(campaign), "--case", "0", "--workers", workers)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert f"re-flying case 0 in 2 mode(s) {where}" in r.stderr
+    assert r.stdout.count("identical to cases.csv, bit for bit") == 2
+
+
+def test_a_campaign_draws_its_cases_as_the_workers_take_them(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A huge campaign must not build (and submit) every case before the first flies: it filled the memory."""
+    import concurrent.futures as cf
+
+    from tools import mc
+
+    c = load_campaign(MC, runs=1, modes=["pa"])
+    job = jobs(c)[0]
+    drawn: list[int] = []
+    seen_at_first_row: list[int] = []
+
+    def endless() -> Any:
+        for k in range(10**9):
+            if k == 1000:  # stands for the memory filling up
+                raise AssertionError("the whole campaign was drawn before its first row came back")
+            drawn.append(k)
+            yield job
+
+    monkeypatch.setattr(mc, "fly_case", lambda j: {"case": j.case, "guidance": j.mode})
+    w = mc.Workers(1)
+    w.workers = 2
+    w.ex = cf.ThreadPoolExecutor(max_workers=2)
+    try:
+        rows = w.rows(endless())
+        for _ in range(50):
+            next(rows)
+            seen_at_first_row.append(len(drawn))
+    finally:
+        w.ex.shutdown(cancel_futures=True)
+    window = 2 * 2 + 2
+    assert seen_at_first_row[0] <= window  # it was all 10**9 (or the memory) before the first row
+    assert seen_at_first_row[-1] <= 50 + window  # and it stays a window ahead of what has flown
+
+
 def test_rerun_reports_a_difference(campaign: Path, tmp_path: Path) -> None:
     """The comparison can fail: a tampered row is caught, column named."""
     bad = tmp_path / "bad"
@@ -343,56 +386,70 @@ def test_sigterm_stops_the_campaign_and_ends_its_workers(tmp_path: Path, signame
     """A signal to the main process alone (systemd, a batch system): the workers end with it, the rows stay."""
     import os
     import signal
-    import time
 
     from conftest import alive, stop, wait_for
 
     proc, partial, workers = _campaign_under_way(tmp_path)
     try:
         os.kill(proc.pid, getattr(signal, signame))  # the main process only
-        t0 = time.monotonic()
-        _, err = proc.communicate(timeout=30)
-        took = time.monotonic() - t0
+        _, err = proc.communicate(timeout=60)  # only against a hang
     finally:
         _kill_left_behind(workers)
         stop(proc)
     assert proc.returncode == code, err
-    wait_for(lambda: not any(alive(w) for w in workers), 5, "the workers to end")
+    wait_for(lambda: not any(alive(w) for w in workers), 30, "the workers to end")
     assert "stopped after " in err and f"of 20 runs; their rows are in {partial}" in err and "Traceback" not in err
     rows = list(csv.DictReader(partial.open()))
     assert 1 <= len(rows) < 20 and all(r["apogee_km"] for r in rows)
-    assert took < 5.0  # no worker flies its case to the end first
+    assert not (partial.parent / "cases.csv").exists()
 
 
-def test_ctrl_c_with_local_workers_stops_at_once(tmp_path: Path) -> None:
-    """Ctrl-C reaches the whole group: the workers ignore it and the parent ends them, instead of each finishing
-    its case and then flying the one it had prefetched."""
+# A plant sub-step of 10 us makes one case fly for a quarter of an hour or more: a campaign that let its workers
+# finish the cases they fly would outlast the (generous) hang guard many times over, one that ends them does not.
+ENDLESS_CASES = ("--set", "plant.max_step_ms=0.01")
+
+
+@pytest.mark.parametrize(("signame", "to_group", "code"), [("SIGINT", True, 130), ("SIGTERM", False, 143)])
+def test_a_stop_ends_the_workers_in_the_middle_of_their_cases(
+    tmp_path: Path, signame: str, to_group: bool, code: int
+) -> None:
+    """Ctrl-C (the whole group: the workers ignore it and the parent ends them) or SIGTERM to the main process:
+    the cases in flight are not flown to their end, nor the ones queued after them."""
     import os
     import signal
-    import time
 
-    from conftest import alive, stop
+    from conftest import alive, start_fswemu, stop, wait_for
 
-    proc, partial, workers = _campaign_under_way(tmp_path)
+    partial = tmp_path / "o" / "cases.partial.csv"
+    args = ("--runs", "20", "--guidance", "pa", "--workers", "2", *ENDLESS_CASES, "--out", str(partial.parent))
+    proc = start_fswemu("mc", str(MC), *args)
+    workers: list[int] = []
     try:
-        n_at_stop = len(partial.read_text().splitlines())
-        os.killpg(proc.pid, signal.SIGINT)
-        t0 = time.monotonic()
-        _, err = proc.communicate(timeout=60)
-        took = time.monotonic() - t0
+        wait_for(partial.exists, 120, "the campaign to start")
+        two = wait_for(lambda: _children(proc.pid) if len(_children(proc.pid)) >= 2 else None, 60, "2 workers")
+        workers = list(two)
+        sig = getattr(signal, signame)
+        if to_group:
+            os.killpg(proc.pid, sig)
+        else:
+            os.kill(proc.pid, sig)
+        try:
+            _, err = proc.communicate(timeout=120)  # a case in flight would take 15 min and more
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"{signame}: the campaign went on flying its cases instead of stopping")
     finally:
         _kill_left_behind(workers)
         stop(proc)
-    assert proc.returncode == 130, err
-    assert not any(alive(w) for w in workers)
-    assert took < 3.0, f"{took:.1f} s from Ctrl-C to the end"  # a case takes 2-6 s here (it was 10-12 s)
-    assert len(partial.read_text().splitlines()) <= n_at_stop + 1  # at most a row that was already finishing
+    assert proc.returncode == code, err
+    wait_for(lambda: not any(alive(w) for w in workers), 30, "the workers to end")
+    assert "stopped after 0 of 20 runs" in err and "Traceback" not in err
+    assert partial.read_text().splitlines()[0].startswith("case,")  # the header, no row: no case was finished
+    assert not (partial.parent / "cases.csv").exists()
 
 
 def test_a_dask_cluster_that_loses_its_only_worker_stops_the_campaign(tmp_path: Path) -> None:
     """docs/launch.md: a lost dask worker stops the campaign, keeping its rows (it used to wait for ever)."""
     distributed = pytest.importorskip("distributed")
-    import time
 
     from conftest import stop, wait_for
 
@@ -412,9 +469,7 @@ def test_a_dask_cluster_that_loses_its_only_worker_stops_the_campaign(tmp_path: 
         try:
             wait_for(lambda: partial.exists() and len(partial.read_text().splitlines()) >= 2, 120, "a finished row")
             cluster.scale(0)  # its only worker goes
-            t0 = time.monotonic()
-            _, err = proc.communicate(timeout=60)
-            took = time.monotonic() - t0
+            _, err = proc.communicate(timeout=120)  # only against a hang: it used to wait for ever
         finally:
             stop(proc)
     assert proc.returncode == 1, err
@@ -423,7 +478,6 @@ def test_a_dask_cluster_that_loses_its_only_worker_stops_the_campaign(tmp_path: 
     assert "of 3 runs" in err and str(partial) in err
     rows = list(csv.DictReader(partial.open()))
     assert 1 <= len(rows) < 3 and not (out / "cases.csv").exists()
-    assert took < 30
 
 
 @pytest.fixture(scope="module")

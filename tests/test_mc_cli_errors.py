@@ -115,6 +115,16 @@ def test_a_cases_csv_without_case_numbers_is_one_line(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(
+    ("rows", "says"), [([0, 1, 2], "(it has cases 0 to 2)"), ([0, 2], "(it has cases 0, 2)"), ([], "(it has no rows)")]
+)
+def test_a_rerun_of_a_case_the_campaign_lacks_says_which_it_has(tmp_path: Path, rows: list[int], says: str) -> None:
+    manifest = {"scenario": str(MC), "sets": [], "seed": 1, "runs": 3, "modes": ["pa"], "dispersions": []}
+    (tmp_path / "campaign.json").write_text(json.dumps(manifest))
+    (tmp_path / "cases.csv").write_text("case,seed,guidance\n" + "".join(f"{k},1,pa\n" for k in rows))
+    one_line_error(fswemu("mc", "--rerun", str(tmp_path), "--case", "7"), "cases.csv has no case 7 " + says)
+
+
+@pytest.mark.parametrize(
     ("args", "message"),
     [
         (["--case", "3"], "--case 3 is for --rerun DIR"),
@@ -125,12 +135,39 @@ def test_a_cases_csv_without_case_numbers_is_one_line(tmp_path: Path) -> None:
 def test_options_that_would_be_ignored_are_refused(tmp_path: Path, args: list[str], message: str) -> None:
     from tools.mc import default_workers
 
-    n = str(default_workers() + 1)  # not the CPU count the CLI gives when --workers is not given
+    n = str(default_workers())  # the CPU count, the default: given, it is still an option the cluster ignores
     args, message = [n if a == "N" else a for a in args], message.replace("N", n)
     out = tmp_path / "o"
     r = fswemu("mc", str(MC), *args, "--out", str(out))
     one_line_error(r, message)
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        # a command-line value is named as typed, not as the [mc] key it overrides
+        (["--runs", "0"], "--runs 0: at least one run"),
+        (["--runs", "1000001"], "--runs 1000001: at most 1_000_000 runs"),  # used to fill the memory, then raise
+        (["--seed", "-1"], "--seed -1: must be in [0, 2^31)"),
+        (["--guidance", "psg"], "--guidance 'psg': not one of"),
+        (["--set", "mc.runs=0"], "runs = 0 is below the minimum 1 (set with --set mc.runs)"),
+        # the plant is built as fswemu run builds it, before the workers: not one traceback per case
+        (["--set", "launch_vehicle.data='nosuch.toml'"], "nosuch.toml: launch-vehicle data file not found"),
+    ],
+)
+def test_bad_campaign_values_are_refused_before_dir_is_touched(tmp_path: Path, args: list[str], message: str) -> None:
+    out = tmp_path / "o"
+    one_line_error(fswemu("mc", str(MC), "--guidance", "pa", *args, "--out", str(out)), message)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("out", ["/proc/nosuch/o", "FILE/o", "FILE"])
+def test_an_out_that_cannot_be_written_names_the_option(tmp_path: Path, out: str) -> None:
+    (tmp_path / "f").write_text("")
+    out = out.replace("FILE", str(tmp_path / "f"))
+    r = fswemu("mc", str(MC), "--runs", "1", "--guidance", "pa", "--out", out)
+    one_line_error(r, f"fswemu mc: {out}", "cannot write the campaign there (--out)")
 
 
 @pytest.mark.parametrize(
@@ -183,3 +220,18 @@ def test_a_nan_misalignment_is_refused_before_the_campaign(tmp_path: Path) -> No
     )
     one_line_error(r, "stage4_misalignment_rad", "not a finite number")
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["design", "launch", "--out", ""],  # used to mean: write the tracked mission file
+        ["mc", str(MC), "--out", ""],
+        ["mc", "", "--out", "x"],
+        ["mc", "--rerun", "", "--case", "0"],
+        ["run", "scenarios/lateral.toml", "--out", ""],
+    ],
+)
+def test_an_empty_path_option_is_refused_not_taken_for_a_default(args: list[str]) -> None:
+    r = fswemu(*args)
+    assert r.returncode == 2 and "an empty path" in r.stderr and "Traceback" not in r.stderr

@@ -710,6 +710,15 @@ def test_fswemu_hub_refuses_a_bit_rate_the_scenarios_would_refuse(tmp_path: Path
     assert "Traceback" not in r.stderr and not (tmp_path / "bus.sock").exists()
 
 
+@pytest.mark.parametrize("value", ["-5", "0", "2000000"])
+def test_fswemu_bridge_refuses_a_bit_rate_no_can_controller_runs_at(tmp_path: Path, value: str) -> None:
+    from conftest import fswemu
+
+    r = fswemu("bridge", str(tmp_path / "bus.sock"), "--interface", "virtual", "--bitrate", value, timeout=30)
+    assert r.returncode == 2 and f"argument --bitrate: {value}: must be 10,000 to" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
 # -- faults belong to a run ----------------------------------------------------------------------
 
 

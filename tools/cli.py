@@ -51,6 +51,13 @@ def _workers(text: str) -> int:
     return n
 
 
+def _path(text: str) -> str:
+    """A path option: an empty one (an unset shell variable) would mean the current directory, or a default file."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty path")
+    return text
+
+
 def _bit_rate(low: int, high: int) -> Callable[[str], int]:
     """--bitrate N: bit/s in the range the scenario's [bus] accepts (argparse says so in one line)."""
 
@@ -162,7 +169,7 @@ def _cmd_design_robot(a: argparse.Namespace) -> int:
 
 
 def _cmd_mc(a: argparse.Namespace) -> int:
-    from tools.mc import default_workers, main_mc
+    from tools.mc import main_mc
 
     modes = None
     if a.guidance:
@@ -172,7 +179,7 @@ def _cmd_mc(a: argparse.Namespace) -> int:
         out=Path(a.out) if a.out else None,
         runs=a.runs,
         modes=modes,
-        workers=a.workers if a.workers is not None else default_workers(),
+        workers=a.workers,
         executor=a.executor,
         seed=a.seed,
         sets=a.set or [],
@@ -289,7 +296,7 @@ def build_parser() -> argparse.ArgumentParser:
         "at the end. Exit status: 0 ok, 1 the run failed (a process died or stalled), 2 bad input.",
     )
     r.add_argument("scenario", help="scenario TOML file (e.g. scenarios/lateral.toml)")
-    r.add_argument("--out", required=True, metavar="DIR", help="output directory (created if needed)")
+    r.add_argument("--out", required=True, type=_path, metavar="DIR", help="output directory (created if needed)")
     r.add_argument("--mode", choices=("lockstep", "realtime"), help="override [scenario] mode")
     r.add_argument("--duration", type=float, metavar="S", help="override [scenario] duration_s (simulated seconds)")
     r.add_argument("--seed", type=int, metavar="N", help="override [scenario] seed")
@@ -339,7 +346,12 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("path", help="hub socket")
     g.add_argument("--interface", default="socketcan", help="python-can interface (default socketcan)")
     g.add_argument("--can-channel", default="vcan0", help="channel on that interface (default vcan0)")
-    g.add_argument("--bitrate", type=int, default=0, help="bit rate, for interfaces that set it")
+    g.add_argument(
+        "--bitrate",
+        type=_bit_rate(10_000, 1_000_000),
+        default=0,
+        help="nominal bit rate, for interfaces that set it (default: leave the interface's own)",
+    )
     g.set_defaults(fn=_cmd_bridge)
 
     d = sub.add_parser("design", help="control-law design tools")
@@ -394,8 +406,10 @@ def build_parser() -> argparse.ArgumentParser:
         "until the orbit is the target, then calibrate the guidance equations on it and write the mission file.",
         epilog="examples:\n  fswemu design launch --verify\n  fswemu design launch --out /tmp/mission.toml",
     )
-    dn.add_argument("--scenario", help="launch scenario (default: scenarios/launch.toml)")
-    dn.add_argument("--out", help="mission file to write (default: flight_sw/apps/guidance/vls_mission.toml)")
+    dn.add_argument("--scenario", type=_path, help="launch scenario (default: scenarios/launch.toml)")
+    dn.add_argument(
+        "--out", type=_path, help="mission file to write (default: flight_sw/apps/guidance/vls_mission.toml)"
+    )
     dn.add_argument("--verify", action="store_true", help="then fly the nominal vehicle with PA and PA+PSG")
     dn.add_argument("-q", "--quiet", action="store_true", help="no iteration log")
     dn.set_defaults(fn=_cmd_design_launch)
@@ -425,7 +439,9 @@ def build_parser() -> argparse.ArgumentParser:
         "  fswemu mc --rerun runs/mc --case 17\n"
         "  fswemu mc scenarios/launch_mc.toml --runs 1000 --executor dask://127.0.0.1:8786 --out runs/big",
     )
-    m.add_argument("scenario", nargs="?", help="scenario with an [mc] section (e.g. scenarios/launch_mc.toml)")
+    m.add_argument(
+        "scenario", nargs="?", type=_path, help="scenario with an [mc] section (e.g. scenarios/launch_mc.toml)"
+    )
     m.add_argument("--runs", type=int, help="cases per guidance mode (default: [mc] runs, else 200)")
     m.add_argument(
         "--guidance",
@@ -437,9 +453,9 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--executor", metavar="dask://HOST:PORT", help="run the cases on a dask.distributed scheduler")
     m.add_argument("--seed", type=int, help="campaign seed (default: [mc] seed, else 1)")
     m.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario value (repeatable)")
-    m.add_argument("--out", metavar="DIR", help="output directory")
+    m.add_argument("--out", type=_path, metavar="DIR", help="output directory")
     m.add_argument("--error-budget", action="store_true", help="each dispersion alone at +/-3 sigma, per mode")
-    m.add_argument("--rerun", metavar="DIR", help="re-fly one case of the campaign in DIR (with --case)")
+    m.add_argument("--rerun", type=_path, metavar="DIR", help="re-fly one case of the campaign in DIR (with --case)")
     m.add_argument("--case", type=int, help="the case to re-run")
     m.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     m.set_defaults(fn=_cmd_mc)
@@ -456,7 +472,7 @@ def build_parser() -> argparse.ArgumentParser:
         "  fswemu info runs/robot_table/summary.json",
     )
     rt.add_argument("scenario", help="robot scenario (e.g. scenarios/robot.toml)")
-    rt.add_argument("--out", required=True, metavar="DIR", help="output directory (not a fswemu run's)")
+    rt.add_argument("--out", required=True, type=_path, metavar="DIR", help="output directory (not a fswemu run's)")
     rt.add_argument(
         "--set",
         action="append",
@@ -488,7 +504,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rp.add_argument("mcap", help="run.mcap (a salvaged crash log replays up to its end)")
     rp.add_argument("--set", action="append", metavar="KEY=VALUE", help="what-if: override a scenario value")
-    rp.add_argument("--out", metavar="DIR", help="write the replay's log DIR/run.mcap and DIR/replay.json")
+    rp.add_argument("--out", type=_path, metavar="DIR", help="write the replay's log DIR/run.mcap and DIR/replay.json")
     rp.add_argument("--json", action="store_true", help='{"bit_exact", "frames_compared", "first_divergence", ...}')
     rp.set_defaults(fn=_cmd_replay)
 
@@ -553,7 +569,7 @@ def build_parser() -> argparse.ArgumentParser:
         "  fswemu bus analyze --scenario scenarios/robot.toml --period-scale 0.5          # the robot at 1 kHz\n"
         "  fswemu bus analyze --scenario scenarios/robot.toml --period-scale 0.5 --fd --data-bitrate 5000000",
     )
-    an.add_argument("--scenario", help="scenario (default: every periodic message of the catalogue)")
+    an.add_argument("--scenario", type=_path, help="scenario (default: every periodic message of the catalogue)")
     an.add_argument("--json", action="store_true", help='{"messages": {NAME: {"period_ms", "wcrt_us", ...}}, ...}')
     an.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario value (repeatable)")
     an.add_argument("--fd", action="store_true", help="every data frame as CAN FD with bit-rate switching")

@@ -170,7 +170,7 @@ def load_campaign(
     modes: Iterable[str] | None = None,
 ) -> Campaign:
     """Read ``[mc]`` of a scenario (after ``--set``), with the command line's overrides."""
-    from tools.scenario import apply_set, load_scenario
+    from tools.scenario import apply_set, load_scenario, scenario_catalogue
 
     sets = tuple(sets)
     scn = load_scenario(scenario, sets)  # validates the whole scenario as fswemu run would
@@ -179,23 +179,39 @@ def load_campaign(
         raise ConfigError(
             f"{scenario}: [plant] models = {models}: fswemu mc flies launch_vehicle cases, and this scenario has none"
         )
+    from sim_plant.process import Plant
+
+    # fswemu run builds the plant before it starts anything (its models check their data file, their periods
+    # against the tick, ...): so does a campaign, or the first case of every worker raises it instead
+    try:
+        Plant(scn.resolved, scenario_catalogue(scn.resolved))
+    except ConfigError as exc:
+        msg = str(exc)
+        raise ConfigError(msg if msg.startswith(("/", str(scenario))) else f"{scenario}: {msg}") from None
     raw = tomllib.loads(scn.text)
     for s in sets:
         apply_set(raw, s)
     mc = raw.get("mc", {})
     where = f"{scenario}: [mc]"
+    # a value from the command line is named as the user typed it, not as the [mc] key it overrides
     n = runs if runs is not None else int(mc.get("runs", 200))
+    n_name = f"--runs {n}" if runs is not None else f"{where} runs = {n}"
     if n < 1:
-        raise ConfigError(f"{where} runs = {n}: at least one run")
+        raise ConfigError(f"{n_name}: at least one run")
+    if n > SEED_STRIDE:
+        # case k's seed is SEED_STRIDE * seed + k: case SEED_STRIDE would fly the vehicle of the next seed's case 0
+        raise ConfigError(f"{n_name}: at most {SEED_STRIDE:_} runs (more would fly another seed's cases again)")
     base = seed if seed is not None else int(mc.get("seed", 1))
     if not 0 <= base < 2**31:
-        raise ConfigError(f"{where} seed = {base}: must be in [0, 2^31)")
+        seed_name = f"--seed {base}" if seed is not None else f"{where} seed = {base}"
+        raise ConfigError(f"{seed_name}: must be in [0, 2^31)")
     chosen = tuple(modes) if modes is not None else tuple(mc.get("guidance", MODES))
+    g_name = "--guidance" if modes is not None else f"{where} guidance"
     for m in chosen:
         if m not in MODES:
-            raise ConfigError(f"{where} guidance {m!r}: not one of {', '.join(MODES)}")
+            raise ConfigError(f"{g_name} {m!r}: not one of {', '.join(MODES)}")
     if len(set(chosen)) != len(chosen) or not chosen:
-        raise ConfigError(f"{where} guidance {list(chosen)}: give each mode once")
+        raise ConfigError(f"{g_name} {list(chosen)}: give each mode once")
     disp: list[Dispersion] = []
     table = mc.get("dispersions", {})
     if not isinstance(table, dict):
@@ -338,14 +354,19 @@ def reached_orbit(orbit: dict[str, Any]) -> bool:
     )
 
 
-def jobs(c: Campaign) -> list[Job]:
-    out = []
+def iter_jobs(c: Campaign) -> Iterator[Job]:
+    """The campaign's runs, case by case, drawn as they are needed: a campaign of a million cases must not
+    hold them all in memory before the first one flies."""
+    scenario = str(c.scenario.resolve())
     for k in range(c.runs):
         values = draw(c, k)
         inputs = tuple(values.items())
         for mode in c.modes:
-            out.append(Job(str(c.scenario.resolve()), case_sets(c, values, mode), c.case_seed(k), k, mode, inputs))
-    return out
+            yield Job(scenario, case_sets(c, values, mode), c.case_seed(k), k, mode, inputs)
+
+
+def jobs(c: Campaign) -> list[Job]:
+    return list(iter_jobs(c))
 
 
 # -- executors ---------------------------------------------------------------------------------------
@@ -445,18 +466,34 @@ class Workers:
             return f"the dask cluster at {self.address} ({sum(n.values())} thread(s) on {len(n)} worker(s))"
         return f"{self.workers} local workers" if self.pool is not None else "this process"
 
-    def rows(self, todo: list[Job]) -> Iterator[dict[str, Any]]:
+    def rows(self, todo: Iterable[Job]) -> Iterator[dict[str, Any]]:
         if self.ex is None:
             for j in todo:
                 yield fly_case(j)
             return
-        pending = {self.ex.submit(fly_case, j) for j in todo}
-        self._futures = set(pending)
+        ex = self.ex
+        # Enough submitted to keep every worker busy, not the whole campaign: a million queued futures (and
+        # their jobs) would fill the memory before the first row came back
+        window = 2 * self.threads() + 2 if self.client is None else max(64, 4 * self.threads())
+        left = iter(todo)
+        pending: set[cf.Future[dict[str, Any]]] = set()
+        self._futures = pending  # what close(abort=True) cancels
+
+        def submit() -> None:
+            while len(pending) < window:
+                j = next(left, None)
+                if j is None:
+                    return
+                pending.add(ex.submit(fly_case, j))
+
+        submit()
         no_workers_since: float | None = None
         while pending:
-            done, pending = cf.wait(pending, timeout=DASK_POLL_S, return_when=cf.FIRST_COMPLETED)
+            done, _ = cf.wait(pending, timeout=DASK_POLL_S, return_when=cf.FIRST_COMPLETED)
+            pending -= done
             for fut in done:
                 yield fut.result()
+            submit()
             if done or self.client is None:
                 no_workers_since = None
                 continue
@@ -499,17 +536,18 @@ class Workers:
 
 
 def run_jobs(
-    todo: list[Job],
+    todo: Iterable[Job],
     *,
     workers: int = 1,
     executor: str | None = None,
     progress: bool = True,
     pool: Workers | None = None,
+    total: int | None = None,
 ) -> Iterator[dict[str, Any]]:
-    """Fly ``todo`` and yield the rows as they finish (any order); a progress bar on stderr. ``pool`` (else one
-    made of ``workers`` and ``executor``) is closed at the end, and at once (its workers ended) on an error or
-    an interrupt."""
-    bar = Progress(len(todo), enabled=progress)
+    """Fly ``todo`` and yield the rows as they finish (any order); a progress bar on stderr (``total``: how many
+    an iterator ``todo`` holds). ``pool`` (else one made of ``workers`` and ``executor``) is closed at the end, and
+    at once (its workers ended) on an error or an interrupt."""
+    bar = Progress(total if total is not None else len(todo), enabled=progress)  # type: ignore[arg-type]
     w = pool if pool is not None else Workers(workers, executor)
     ok = False
     try:
@@ -672,33 +710,33 @@ PARTIAL_CSV = "cases.partial.csv"  # the rows of a campaign still flying (or sto
 def _fly_keeping_rows(
     partial: Path,
     c: Campaign,
-    todo: list[Job],
+    todo: Iterable[Job],
     workers: int,
     executor: str | None,
     *,
     progress: bool,
     cols: list[str] | None = None,
     pool: Workers | None = None,
+    total: int | None = None,
 ) -> list[dict[str, Any]]:
     """Fly the campaign, each row on disk as it comes in: a campaign stopped at 90 % (Ctrl-C, a case that
     raised, a lost dask worker) keeps the 90 % in ``partial``, and says so."""
     cols = cols or columns(c)
     rows: list[dict[str, Any]] = []
+    n = total if total is not None else len(todo)  # type: ignore[arg-type]
     try:
         with partial.open("w", newline="") as fh:
             csv.writer(fh).writerow(cols)
-            for r in run_jobs(todo, workers=workers, executor=executor, progress=progress, pool=pool):
+            for r in run_jobs(todo, workers=workers, executor=executor, progress=progress, pool=pool, total=n):
                 rows.append(r)
                 line = io.StringIO()
                 csv.writer(line).writerow([_cell(r.get(k)) for k in cols])
                 fh.write(line.getvalue())  # one write: a signal between two rows cannot tear one
                 fh.flush()
     except McStopped as exc:  # one line, said by main_mc
-        raise McStopped(f"stopped after {len(rows)} of {len(todo)} runs ({exc}); their rows are in {partial}") from None
+        raise McStopped(f"stopped after {len(rows)} of {n} runs ({exc}); their rows are in {partial}") from None
     except BaseException:
-        print(
-            f"fswemu mc: stopped after {len(rows)} of {len(todo)} runs; their rows are in {partial}", file=sys.stderr
-        )
+        print(f"fswemu mc: stopped after {len(rows)} of {n} runs; their rows are in {partial}", file=sys.stderr)
         raise
     return rows
 
@@ -935,7 +973,9 @@ def _load_manifest(out: Path) -> Campaign:
     return c
 
 
-def rerun(out: Path, case: int, modes: list[str] | None) -> int:
+def rerun(out: Path, case: int, modes: list[str] | None, *, workers: int = 1, quiet: bool = True) -> int:
+    """Re-fly case ``case`` of the campaign in ``out`` in its recorded modes (``modes``: those only), the modes on
+    up to ``workers`` local processes at once, and compare each row with the recorded one."""
     c = _load_manifest(out)
     for m in modes or ():
         if m not in MODES:
@@ -949,16 +989,36 @@ def rerun(out: Path, case: int, modes: list[str] | None) -> int:
     if modes:
         recorded = [r for r in recorded if r["guidance"] in modes]
     if not recorded:
-        raise McError(f"{table} has no case {case}" + (f" in mode {', '.join(modes)}" if modes else ""))
+        have = sorted({int(r["case"]) for r in read_cases(table)})
+        if not have:
+            span = ""
+        elif have == list(range(have[0], have[-1] + 1)):
+            span = f"cases {have[0]} to {have[-1]}"
+        else:
+            span = "cases " + ", ".join(map(str, have[:20])) + (", ..." if len(have) > 20 else "")
+        raise McError(
+            f"{table} has no case {case}"
+            + (f" in mode {', '.join(modes)}" if modes else "")
+            + (f" (it has {span})" if have else " (it has no rows)")
+        )
     values = draw(c, case)
     ok = True
     cols = columns(c)
     for rec in recorded:
+        if rec["guidance"] not in c.modes:
+            raise McError(f"{out} is not a valid campaign ({table.name}: case {case} in mode {rec['guidance']!r})")
+    todo = [
+        Job(str(c.scenario), case_sets(c, values, m), c.case_seed(case), case, m, tuple(values.items()))
+        for m in dict.fromkeys(rec["guidance"] for rec in recorded)
+    ]
+    pool = Workers(min(workers, len(todo)))  # one mode is one flight: a worker more would have nothing to fly
+    if not quiet:
+        print(f"fswemu mc: re-flying case {case} in {len(todo)} mode(s) on {pool.describe()}", file=sys.stderr)
+    flown = {r["guidance"]: r for r in run_jobs(todo, progress=False, pool=pool)}
+    for rec in recorded:
         m = rec["guidance"]
-        if m not in c.modes:
-            raise McError(f"{out} is not a valid campaign ({table.name}: case {case} in mode {m!r})")
         sets = case_sets(c, values, m)
-        row = fly_case(Job(str(c.scenario), sets, c.case_seed(case), case, m, tuple(values.items())))
+        row = flown[m]
         # the columns the table has (one written before a column was added compares on the ones it has)
         diffs = [k for k in cols if k not in TIMING_COLUMNS and k in rec and _cell(row.get(k)) != rec[k]]
         same = not diffs
@@ -988,7 +1048,7 @@ def _refuse_ignored_options(
     *,
     scenario: Path | None,
     runs: int | None,
-    workers: int,
+    workers: int | None,
     executor: str | None,
     seed: int | None,
     sets: list[str],
@@ -997,7 +1057,9 @@ def _refuse_ignored_options(
     case: int | None,
     out: Path | None,
 ) -> None:
-    """An option that would be silently ignored is refused (one line) instead."""
+    """An option that would be silently ignored is refused (one line) instead. ``workers`` None: not given."""
+    if workers is not None and workers < 1:
+        raise McError(f"--workers {workers}: at least one worker")
     if rerun_dir is not None:
         given = [
             name
@@ -1024,9 +1086,7 @@ def _refuse_ignored_options(
         raise McError(f"--case {case} is for --rerun DIR (re-fly one case of a campaign)")
     if error_budget_only and runs is not None:
         raise McError(f"--runs {runs} has no meaning with --error-budget (it flies each source alone at +/-3 sigma)")
-    if workers < 1:
-        raise McError(f"--workers {workers}: at least one worker")
-    if executor and workers != default_workers():  # the CLI gives the CPU count when --workers is not given
+    if executor and workers is not None:
         raise McError(
             f"--workers {workers} with --executor {executor}: the dask cluster's workers fly the cases; "
             "give one of the two"
@@ -1039,7 +1099,7 @@ def main_mc(
     out: Path | None,
     runs: int | None,
     modes: list[str] | None,
-    workers: int,
+    workers: int | None,
     executor: str | None,
     seed: int | None,
     sets: list[str],
@@ -1048,6 +1108,7 @@ def main_mc(
     case: int | None,
     quiet: bool,
 ) -> int:
+    """``fswemu mc``; ``workers`` None (not given): the CPUs this process may use."""
     pool: Workers | None = None
     try:
         _refuse_ignored_options(
@@ -1062,9 +1123,12 @@ def main_mc(
             case=case,
             out=out,
         )
+        if workers is None:
+            workers = default_workers()
         if rerun_dir is not None:
             assert case is not None
-            return rerun(rerun_dir, case, modes)
+            with _stop_on_signals():
+                return rerun(rerun_dir, case, modes, workers=workers, quiet=quiet)
         if scenario is None:
             raise McError("give a SCENARIO (or --rerun DIR --case K)")
         if out is None:
@@ -1078,11 +1142,16 @@ def main_mc(
             print(f"fswemu mc: note: {scenario} disperses nothing ([mc.dispersions] is empty)", file=sys.stderr)
         # the workers (a dask cluster connected) before DIR is touched: a bad address leaves an old campaign
         pool = Workers(workers, executor)
-        out.mkdir(parents=True, exist_ok=True)
-        if not error_budget_only:  # an earlier campaign's files no longer match campaign.json (nor --rerun)
-            for stale in CAMPAIGN_FILES:
-                (out / stale).unlink(missing_ok=True)
-            (out / "campaign.json").write_text(json.dumps(c.manifest(), indent=2) + "\n")
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            if not error_budget_only:  # an earlier campaign's files no longer match campaign.json (nor --rerun)
+                for stale in CAMPAIGN_FILES:
+                    (out / stale).unlink(missing_ok=True)
+                (out / "campaign.json").write_text(json.dumps(c.manifest(), indent=2) + "\n")
+        except OSError as exc:  # said before a case flies, naming the option
+            where = f" ({exc.filename})" if exc.filename and str(exc.filename) != str(out) else ""
+            # named as every command names a path it cannot write: the path first
+            raise McError(f"{out}{where}: cannot write the campaign there (--out): {exc.strerror or exc}") from None
         t0 = time.perf_counter()
         cpu0 = hostcpu.snapshot()
         where = pool.describe()
@@ -1097,16 +1166,20 @@ def main_mc(
                 )
                 _print_budget(eb["rows"])
                 return 0
-            todo = jobs(c)
+            n_runs = c.runs * len(c.modes)
             if not quiet:
                 print(
-                    f"fswemu mc: {c.runs} cases x {len(c.modes)} modes ({', '.join(c.modes)}) = {len(todo)} runs "
+                    f"fswemu mc: {c.runs} cases x {len(c.modes)} modes ({', '.join(c.modes)}) = {n_runs} runs "
                     f"on {where}",
                     file=sys.stderr,
                 )
             p, pool = pool, None
+            todo = iter_jobs(c)
             rows = _order(
-                c, _fly_keeping_rows(out / PARTIAL_CSV, c, todo, workers, executor, progress=not quiet, pool=p)
+                c,
+                _fly_keeping_rows(
+                    out / PARTIAL_CSV, c, todo, workers, executor, progress=not quiet, pool=p, total=n_runs
+                ),
             )
         wall = time.perf_counter() - t0
         write_cases(out / "cases.csv", c, rows)
