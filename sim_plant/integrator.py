@@ -8,6 +8,24 @@ from collections.abc import Callable, Sequence
 Deriv = Callable[[float, Sequence[float]], list[float]]
 
 
+def rk4_gain(z: complex) -> float:
+    """|R(z)|, the classic RK4 step's amplification of a mode exp(lambda t) at z = lambda h: below 1 the step
+    damps the mode, at or above 1 a damped mode grows (or never decays)."""
+    return abs(1.0 + z * (1.0 + z * (0.5 + z * (1.0 / 6.0 + z / 24.0))))
+
+
+def rk4_max_step(lam: complex) -> float:
+    """The longest step (s) at which RK4 still damps the mode ``lam`` (Re lam < 0), to 0.1 %."""
+    lo, hi = 0.0, 4.0 / abs(lam)  # RK4's stability region lies within |z| < 3
+    while hi - lo > 1e-3 * hi:
+        mid = 0.5 * (lo + hi)
+        if rk4_gain(lam * mid) < 1.0:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
 def rk4_step(f: Deriv, t: float, x: Sequence[float], h: float) -> list[float]:
     k1 = f(t, x)
     half = 0.5 * h

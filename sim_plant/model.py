@@ -36,6 +36,11 @@ class PlantModel(ABC):
     def truth(self, t_ns: int, x: Sequence[float]) -> list[float]:
         """Flat truth record in ``truth_fields`` order."""
 
+    def fastest_modes(self) -> list[tuple[complex, str]]:
+        """Eigenvalues (1/s) of the model's fastest dynamics, each with the keys that set it: the plant checks
+        that its fixed RK4 sub-step keeps every damped mode damped (sim_plant/integrator.py). Default none."""
+        return []
+
     def discrete_update(self, t_ns: int, x: list[float]) -> list[float]:
         """Events at a step boundary (staging, impulses); default none."""
         return x

@@ -44,7 +44,7 @@ from bus.wire import (
     unpack_json,
 )
 from sim_plant.faults import PLANT_CRASH_STATUS, FaultError, PlantFaults
-from sim_plant.integrator import integrate
+from sim_plant.integrator import integrate, rk4_gain, rk4_max_step
 from sim_plant.model import PlantModel
 
 SECTION = {
@@ -175,6 +175,7 @@ class Plant:
                 (int(getattr(m, "max_step_ns", 2_500_000)) for m in self.models if not getattr(m, "latched_inputs", 0)),
                 default=2_500_000,
             )
+        self._check_step()
         self.sync = catalogue.message("SYNC")
         self.frame_done = catalogue.message("FRAME_DONE")
         self._sync_ctr = 0
@@ -323,6 +324,34 @@ class Plant:
         for i, m in enumerate(self.models):
             if self._latched[i]:
                 self.states[i] = m.advance(t0_ns, t1_ns, self.states[i])  # type: ignore[attr-defined]
+
+    def _check_step(self) -> None:
+        """Every RK4-integrated model's modes stay damped at the sub-step used: past it a stiff loop (a fast
+        attitude controller) grows without bound and the flight ends in NaN, far from the key that caused it."""
+        h_ns = min(self.max_step_ns, self.tick_ns)
+        for m in self.models:
+            if self._is_latched(m) or getattr(m, "linear", None) is not None:
+                continue  # own integrator, or exact (zero-order hold) discretisation
+            # a span shorter than the model's euler_below_ns is one Euler step (integrator.integrate)
+            euler_ns = min(int(getattr(m, "euler_below_ns", 0)), self.tick_ns)
+            for lam, keys in m.fastest_modes():
+                if lam.real >= 0.0:
+                    continue  # not a damped mode: nothing a step could keep damped
+                what = f"[{m.name}] {keys}: a mode at {abs(lam):.4g} rad/s (eigenvalue {lam.real:.4g}{lam.imag:+.4g}j)"
+                if rk4_gain(lam * (h_ns * 1e-9)) >= 1.0:
+                    raise ConfigError(
+                        f"{what} is not damped by RK4 sub-steps of {h_ns / 1e6:g} ms (it needs at most "
+                        f"{rk4_max_step(lam) * 1e3:.3g} ms): lower [plant] max_step_ms, or the value"
+                    )
+                if euler_ns and abs(1.0 + lam * (euler_ns * 1e-9)) >= 1.0:
+                    raise ConfigError(
+                        f"{what} is too fast for the Euler step the plant takes over spans under "
+                        f"{euler_ns / 1e6:g} ms (it needs |1 + lambda h| < 1): lower the value"
+                    )
+
+    @staticmethod
+    def _is_latched(m: PlantModel) -> bool:
+        return bool(getattr(m, "latched_inputs", False))
 
     def _integrate(self, t0: int, t1: int) -> None:
         for i, m in enumerate(self.models):

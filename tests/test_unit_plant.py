@@ -397,3 +397,34 @@ def test_decode_actuators() -> None:
     assert pl.decode_actuators(pkt, 8)[1] is False
     assert pl.decode_actuators(pkt, None)[1] is False
     assert pl.bad_frames == 0
+
+
+# -- the fixed step against the models' fastest modes ----------------------------------------------------
+
+
+@pytest.mark.parametrize("lam", [-1.0, -100.0, complex(-0.7, 0.714), complex(-2.0, 30.0)])
+def test_rk4_max_step_is_where_the_amplification_reaches_one(lam: complex) -> None:
+    from sim_plant.integrator import rk4_gain, rk4_max_step
+
+    h = rk4_max_step(lam)
+    assert rk4_gain(lam * h) < 1.0 <= rk4_gain(lam * h * 1.002)
+    if lam.imag == 0:
+        assert abs(lam) * h == pytest.approx(2.785, abs=0.003)  # RK4's real-axis stability limit
+
+
+def test_an_attitude_loop_too_stiff_for_the_rk4_step_is_refused_naming_the_key() -> None:
+    from bus.schema import ConfigError
+
+    launch = REPO / "scenarios" / "launch.toml"
+
+    def build(*sets: str) -> Plant:
+        r = load_scenario(launch, list(sets)).resolved
+        return Plant(r, load_catalogue(r["bus"]["dbc"]))
+
+    # the saturated rate loop, -2 zeta wn = -84 1/s: RK4 damps it up to 2.785/84 = 33 ms, the step is 40 ms
+    with pytest.raises(ConfigError, match=r"acs_natural_frequency_rad_s = 60, acs_damping = 0.7: a mode at 84 rad/s"):
+        build("launch_vehicle.acs_natural_frequency_rad_s=60")
+    with pytest.raises(ConfigError, match=r"needs at most 33\.2 ms\): lower \[plant\] max_step_ms"):
+        build("launch_vehicle.acs_natural_frequency_rad_s=60")
+    build("launch_vehicle.acs_natural_frequency_rad_s=60", "plant.max_step_ms=20")  # a shorter step flies it
+    build("launch_vehicle.acs_natural_frequency_rad_s=49")  # 2 x 0.7 x 49 x 0.04 = 2.74: still damped

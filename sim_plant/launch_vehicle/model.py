@@ -33,6 +33,7 @@ navigation, in the equipment bay, cannot see the misalignment); truth reports th
 from __future__ import annotations
 
 import bisect
+import cmath
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -576,6 +577,14 @@ class LaunchVehicle(PlantModel):
                         self._freeze()
                 else:
                     self.ignored_ignition_cmds += 1
+
+    def fastest_modes(self) -> list[tuple[complex, str]]:
+        """The attitude loop: s^2 + 2 zeta wn s + wn^2 while it tracks, and -2 zeta wn once the rate limit holds
+        the commanded rate (the rate loop alone)."""
+        wn, zeta = self.acs["natural_frequency_rad_s"], self.acs["damping"]
+        keys = f"acs_natural_frequency_rad_s = {wn:g}, acs_damping = {zeta:g}"
+        root = cmath.sqrt(complex(zeta * zeta - 1.0))
+        return [(complex(-2.0 * zeta * wn), keys), (wn * (-zeta + root), keys), (wn * (-zeta - root), keys)]
 
     def discrete_update(self, t_ns: int, x: list[float]) -> list[float]:
         t = t_ns * 1e-9
