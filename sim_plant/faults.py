@@ -50,10 +50,26 @@ class _Armed:
 
 
 class PlantFaults:
-    def __init__(self, catalogue: Catalogue, seed: int, on_event: EventFn) -> None:
+    def __init__(
+        self,
+        catalogue: Catalogue,
+        seed: int,
+        on_event: EventFn,
+        *,
+        sends: Sequence[MessageSpec] | None = None,
+        tick_ns: int = 0,
+        end_ns: int | None = None,
+    ) -> None:
+        """``sends``: the sensor messages this plant sends; ``tick_ns``, ``end_ns``: its tick and the run's end.
+        Given, a fault that could not act in this run (a message it never sends, a window without a tick or a
+        send, a start past the end) is refused when it is added, rather than logged as injected while nothing
+        changes; left out, every catalogue message is taken (unit tests of the fault effects)."""
         self.catalogue = catalogue
         self.seed = seed
         self.on_event = on_event
+        self._sends = None if sends is None else {m.name: m for m in sends}
+        self.tick_ns = tick_ns
+        self.end_ns = end_ns
         self.armed: list[_Armed] = []
         self._stall_ns = 0  # the plant_stall that fired last: its own duration, not the longest one's
         self._last_frame: dict[str, tuple[bytes, int]] = {}  # per message: last data sent and its counter
@@ -64,32 +80,103 @@ class PlantFaults:
     def any(self) -> bool:
         return bool(self.armed)
 
-    def add(self, raw: dict[str, Any], where: str, now_ns: int) -> Fault | None:
-        """Arm one fault if it is the plant's; run-time faults (no at_s) start at ``now_ns``."""
+    def add(self, raw: dict[str, Any], where: str, now_ns: int, *, request: bool = False) -> Fault | None:
+        """Arm one fault if it is the plant's; run-time faults (no at_s) start at ``now_ns``, the first instant
+        the plant can still act at. FaultError (nothing armed) for one that could not act; ``request``: a
+        run-time request, also refused when it would repeat a fault already armed."""
         fault = parse_fault(raw, where, messages=self._messages, signals=self._signals)
         if fault.owner != "plant":
             return None
         if fault.at_ns is None:
             fault = fault.at(now_ns)
+        self._check_can_act(fault, where, now_ns)
+        if request:
+            self._check_not_repeated(fault, where)
         n = len(self.armed)
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0x46415554, n]))  # "FAUT"
         self.armed.append(_Armed(fault, rng))
         return fault
 
-    def _tick_state(self, t_ns: int) -> None:
+    def _check_can_act(self, f: Fault, where: str, now_ns: int) -> None:
+        # the same rules, and words, as tools/inject.py check_fault_in_run: there for a run's directory and a
+        # scenario, here for what reaches the plant any other way (a bare socket, a MAVLink command)
+        msg = f.params.get("message")
+        spec = None
+        if msg is not None and self._sends is not None:
+            if msg == "SYNC":
+                raise FaultError(
+                    f"{where}: message = 'SYNC' is the lockstep's time, not a sensor (sync_lost, sync_noise)"
+                )
+            spec = self._sends.get(str(msg))
+            if spec is None:
+                sent = ", ".join(sorted(self._sends)) or "none"
+                raise FaultError(f"{where}: this run's plant does not send {msg} (it sends {sent})")
+        at = f.at_ns or 0
+        if self.end_ns is not None and at >= self.end_ns:
+            raise FaultError(
+                f"{where}: at_s = {at / 1e9:g} is at or after the run's end ({self.end_ns / 1e9:g} s): it would never "
+                "happen"
+            )
+        if not self.tick_ns:
+            return
+        first, every = self._first_instant(f, spec, max(at, now_ns))
+        sent = f"{msg} is sent" if every != self.tick_ns else "the plant ticks"
+        if f.duration_ns > 0 and first >= at + f.duration_ns:
+            raise FaultError(
+                f"{where}: the window at_s = {at / 1e9:g}, duration_s = {f.duration_ns / 1e9:g} holds no "
+                f"instant the fault can act at ({sent} every {every / 1e6:g} ms; the next is {first / 1e9:g} s)"
+            )
+        if self.end_ns is not None and first >= self.end_ns:
+            raise FaultError(
+                f"{where}: the fault could first act at {first / 1e9:g} s ({sent} every {every / 1e6:g} ms), at or "
+                f"after the run's end ({self.end_ns / 1e9:g} s): it would never happen"
+            )
+
+    def _first_instant(self, f: Fault, spec: MessageSpec | None, start_ns: int) -> tuple[int, int]:
+        """The first instant at or after ``start_ns`` the fault can act at (a tick; a sensor fault: a send of its
+        message), and how often such instants come."""
+        tick = self.tick_ns
+        if spec is not None and spec.period_ns and not spec.per_tick:
+            n = -(-(start_ns - spec.offset_ns) // spec.period_ns)
+            return spec.offset_ns + n * spec.period_ns, spec.period_ns
+        return -(-start_ns // tick) * tick, tick
+
+    def _check_not_repeated(self, f: Fault, where: str) -> None:
+        # a request sent twice (a retry after "no answer from the hub", a ground command resent) would log its
+        # fault twice and, for a bias, noise or stall, act twice: the second is refused; stacking faults on
+        # purpose is a different fault (a bias of the sum), or one with another window
+        for a in self.armed:
+            if a.ended or a.end_logged:
+                continue
+            if a.fault == f:
+                raise FaultError(f"{where}: {f.describe()} is already armed: an identical fault is not armed twice")
+            if f.kind == "plant_crash" and a.fault.kind == "plant_crash" and (a.fault.at_ns or 0) <= (f.at_ns or 0):
+                raise FaultError(
+                    f"{where}: {f.describe()} would never happen: the plant is to crash already, {a.fault.describe()}"
+                )
+
+    def _tick_state(self, t_ns: int, crash_ns: int | None = None) -> None:
         for a in self.armed:
             f = a.fault
             if not a.started and a.covers(t_ns):
                 a.started = True
-                self.on_event(2, f"injected_{f.kind}", f"injected {f.describe()}", t_ns)
+                text = f"injected {f.describe()}"
+                t_ev = t_ns
+                if f.kind == "plant_crash" and crash_ns is not None and crash_ns != t_ns:
+                    # lockstep: the plant dies before tick t_ns's SYNC goes out, nothing of that tick is sent or
+                    # logged; what the flight software sees lost is the tick before (plant_lost stamped there)
+                    t_ev = crash_ns
+                    text += f": the plant dies after its tick at {crash_ns / 1e9:g} s, before the next"
+                self.on_event(2, f"injected_{f.kind}", text, t_ev)
             elif a.started and not a.end_logged and (a.ended or (f.duration_ns and not a.covers(t_ns))):
                 # a one-shot fault (or a stall) ended in the tick it hit: its end is logged at the next tick
                 a.ended = a.end_logged = True
                 self.on_event(2, "fault_end", f"fault over: {f.describe()}", t_ns)
 
-    def begin_tick(self, t_ns: int) -> str:
-        """Start of a tick: report faults that begin or end; returns 'crash', 'stall' or ''."""
-        self._tick_state(t_ns)
+    def begin_tick(self, t_ns: int, crash_ns: int | None = None) -> str:
+        """Start of a tick: report faults that begin or end; returns 'crash', 'stall' or ''. ``crash_ns``: the
+        simulated time a crash at this tick happens at, when not ``t_ns`` (its event is stamped there)."""
+        self._tick_state(t_ns, crash_ns)
         for a in self.armed:
             k = a.fault.kind
             if k in ("plant_crash", "plant_stall") and a.started and not a.ended:

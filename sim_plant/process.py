@@ -223,7 +223,14 @@ class Plant:
         ]
         self._discrete = [type(m).discrete_update is not PlantModel.discrete_update for m in self.models]
         # Faults: the scenario's sensor, SYNC and plant faults (the others belong to the hub and the fsw).
-        self.faults = PlantFaults(catalogue, int(run["seed"]), self._fault_event)
+        self.faults = PlantFaults(
+            catalogue,
+            int(run["seed"]),
+            self._fault_event,
+            sends=[s.spec for s in self.sensors if s.spec.per_tick or s.spec.period_ns],  # period 0: never sent
+            tick_ns=self.tick_ns,
+            end_ns=self.n_ticks * self.tick_ns,
+        )
         for n, raw in enumerate(resolved.get("inject", [])):
             try:
                 self.faults.add(raw, f"[[inject]] #{n}", 0)
@@ -239,17 +246,23 @@ class Plant:
     def _fault_event(self, level: int, name: str, text: str, t_ns: int) -> None:
         self._tel.put(pack_json(REC_EVENT, t_ns, {"level": level, "name": name, "text": text, "task": "", "frame": -1}))
 
-    def control(self, msg: dict[str, Any], t_ns: int) -> None:
-        """A run-time fault request forwarded by the hub: the plant arms its own kinds, from ``t_ns``."""
+    def control(self, msg: dict[str, Any], t_ns: int) -> dict[str, Any] | None:
+        """A run-time fault request forwarded by the hub: the plant arms its own kinds, from ``t_ns``.
+
+        Returns the plant's answer to one of its own kinds ({"ok": True, "at_s": ...} or {"ok": False, "error":
+        ...}; None: not the plant's), for the requester once the hub passes node answers on (it answers for the
+        node today); a refusal is also a warning event, and nothing is armed."""
         if msg.get("op") != "inject" or not isinstance(msg.get("fault"), dict):
-            return
+            return None
         try:
-            f = self.faults.add(msg["fault"], "run-time fault", t_ns)
+            f = self.faults.add(msg["fault"], "run-time fault", t_ns, request=True)
         except FaultError as exc:
             self._fault_event(3, "fault_refused", str(exc), t_ns)
-            return
-        if f is not None:
-            self._fault_event(2, "fault_armed", f"run-time fault armed: {f.describe()}", t_ns)
+            return {"op": "inject", "ok": False, "owner": "plant", "error": str(exc)}
+        if f is None:
+            return None
+        self._fault_event(2, "fault_armed", f"run-time fault armed: {f.describe()}", t_ns)
+        return {"op": "inject", "ok": True, "owner": "plant", "at_s": (f.at_ns or 0) / 1e9}
 
     def tick_complete(self, k: int) -> bool:
         """Nothing more to wait for in tick k: FRAME_DONE k (or a later one) is in, or SYNC k never went out."""
@@ -404,7 +417,8 @@ class Plant:
         """Log the truth at t_k and return tick k's frames (SYNC first); SYNC says if this is the last tick."""
         t_k = k * self.tick_ns
         if self.faults.any:
-            self._plant_fault(t_k)
+            # a crash here comes before anything of tick k is sent or logged: it happens in tick k - 1
+            self._plant_fault(t_k, max(0, t_k - self.tick_ns))
         last = k + 1 >= self.n_ticks or any(m.finished(t_k, x) for m, x in zip(self.models, self.states, strict=True))
         if last:
             self.ticks_run = k + 1
@@ -414,8 +428,8 @@ class Plant:
         self.log_truth(self._tel, t_k)
         return frames
 
-    def _plant_fault(self, t_ns: int) -> None:
-        what = self.faults.begin_tick(t_ns)
+    def _plant_fault(self, t_ns: int, crash_ns: int | None = None) -> None:
+        what = self.faults.begin_tick(t_ns, crash_ns)
         if what == "crash":
             self._tel.flush()  # what was recorded up to the crash stays recorded
             os._exit(PLANT_CRASH_STATUS)

@@ -7,7 +7,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import subprocess
 import time
 from pathlib import Path
 from typing import Any
@@ -200,17 +199,22 @@ def test_fswemu_inject_refuses_bad_frames_in_one_line(tmp_path: Path) -> None:
 def test_fswemu_faults_puts_a_relative_out_where_the_user_is(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     calls: list[tuple[list[str], Path]] = []
 
-    def fake_run(cmd: list[str], *, cwd: Path, **_kw: Any) -> subprocess.CompletedProcess[str]:
-        out = Path(cmd[cmd.index("--out") + 1])
-        # the child resolves its --out against its own cwd (the repository): it must be given an absolute one
-        assert out.is_absolute(), f"relative --out {out} handed to a child in {cwd}"
-        out.mkdir(parents=True)
-        (out / "summary.json").write_text(json.dumps({"status": "ok"}))
-        calls.append((cmd, cwd))
-        return subprocess.CompletedProcess(cmd, 0)
+    class FakePopen:  # the case's child, as far as _run sees it: started, then communicated with
+        returncode = 0
+
+        def __init__(self, cmd: list[str], *, cwd: Path, **_kw: Any) -> None:
+            out = Path(cmd[cmd.index("--out") + 1])
+            # the child resolves its --out against its own cwd (the repository): it must be given an absolute one
+            assert out.is_absolute(), f"relative --out {out} handed to a child in {cwd}"
+            out.mkdir(parents=True)
+            (out / "summary.json").write_text(json.dumps({"status": "ok"}))
+            calls.append((cmd, cwd))
+
+        def communicate(self, timeout: float | None = None) -> tuple[None, str]:
+            return None, ""
 
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(fault_tool.subprocess, "run", fake_run)
+    monkeypatch.setattr(fault_tool.subprocess, "Popen", FakePopen)
     assert fault_tool._run(Path("rel/case"), (), "lockstep", 3.0) == {"status": "ok"}
     assert (tmp_path / "rel" / "case" / "summary.json").exists() and calls
     seen: list[Path] = []

@@ -396,3 +396,32 @@ def test_faults_doc_that_cannot_be_written_is_refused_before_the_runs(tmp_path: 
         r = fswemu("faults", "--doc", str(doc), "--out", str(tmp_path / "f"), timeout=60)
         assert r.returncode == 2 and r.stderr.startswith(f"fswemu faults: --doc {doc}: {says}"), r.stderr
         assert r.stderr.count("\n") == 1 and not (tmp_path / "f").exists()  # one line, and nothing run
+
+
+def test_ctrl_c_lets_the_case_in_flight_close_its_log_and_keeps_the_cases_done(tmp_path: Path) -> None:
+    import os
+    import signal
+
+    from conftest import wait_for
+
+    from tools.runlog.reader import read_summary
+
+    out = tmp_path / "f"
+    proc = start_fswemu("faults", "--only", "drop", "--only", "corrupt", "--json", "--out", str(out))
+    try:
+        # the second case's run under way (its run.json is written once its log is open): the first is judged
+        wait_for(lambda: (out / "corrupt" / "run.json").exists() or proc.poll() is not None, 240, "case corrupt")
+        assert proc.poll() is None, proc.communicate()
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C at the terminal: the whole group, the case's run too
+        stdout, err = proc.communicate(timeout=60)
+    finally:
+        stop(proc)
+    assert proc.returncode == 130, err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("fswemu faults: interrupted (Ctrl-C) in case corrupt (2/2); 1 case(s) done, "), err
+    assert f"their runs are in {out}; its run closed its log and exited with status 130: " in last, last
+    assert "Traceback" not in err and "faults detected, logged and handled" not in stdout
+    assert [r["name"] for r in json.loads(stdout)] == ["drop"]  # what was judged, as --json gives it
+    # the run in flight was let close its log: complete, its summary written; the judged case's run is kept
+    assert read_summary(out / "corrupt" / "run.mcap").complete
+    assert (out / "corrupt" / "summary.json").exists() and (out / "drop" / "summary.json").exists()

@@ -23,7 +23,7 @@ def test_dbc_with_a_run_directory_agrees_stands_in_or_is_refused_saying_why(tmp_
     dbc = _moved_dbc(tmp_path / "own.dbc")
     copy = shutil.copy(dbc, tmp_path / "copy.dbc")
     out = tmp_path / "rt"
-    run = start_fswemu("run", str(LATERAL), "--mode", "realtime", "--duration", "12", "--set", f"bus.dbc={dbc}",
+    run = start_fswemu("run", str(LATERAL), "--mode", "realtime", "--duration", "16", "--set", f"bus.dbc={dbc}",
                        "--out", str(out), "-q")
     try:
         wait_for(lambda: (out / "run.json").exists() or run.poll() is not None, 30, "the run's run.json")
@@ -45,11 +45,23 @@ def test_dbc_with_a_run_directory_agrees_stands_in_or_is_refused_saying_why(tmp_
         ran = fswemu("inject", str(out), "overrun", "--task", "lateral_law", "--extra-us", "100", "--frames", "50,1100",
                      timeout=30)
         assert ran.returncode == 2 and "frames = 50 is past: the run is at minor frame" in ran.stderr, ran.stderr
-        # the run's DBC gone since it started: without --dbc the error says how to go on; with it, the copy stands in
+        # the run's DBC edited since it started (AIR_RATES moved again, a message added): the run still flies the
+        # DBC its log recorded, and so does inject, saying why the file is not taken
+        added_msg = 'BO_ 1900 ADDED: 8 PLANT\n SG_ x : 0|8@1+ (1,0) [0|255] "" FSW\n\nBO_ 257 AIR_DATA'
+        dbc.write_text(Path(copy).read_text().replace("BO_ 258 ", "BO_ 260 ").replace("BO_ 257 AIR_DATA", added_msg))
+        edited = fswemu("inject", str(out), "drop", "--message", "AIR_RATES", "--duration", "0.1", timeout=30)
+        assert edited.returncode == 0, edited.stderr
+        assert f"note: {dbc} has changed since the run started" in edited.stderr, edited.stderr
+        added = fswemu("inject", str(out), "drop", "--message", "ADDED", timeout=30)
+        assert added.returncode == 2 and added.stderr.count("\n") == 1, added.stderr
+        assert "'ADDED' is not in the catalogue" in added.stderr and "has changed since the run started" in added.stderr
+        # the edited file as --dbc: its messages are not the run's (the first that differs is named)
+        stale = fswemu("inject", str(out), "drop", "--message", "AIR_RATES", "--dbc", str(dbc), timeout=30)
+        assert stale.returncode == 2 and "ADDED is 0x76C there, missing in the catalogue this run" in stale.stderr
+        # the run's DBC gone since it started: the log brings it all the same; a copy given as --dbc agrees
         dbc.unlink()
         gone = fswemu("inject", str(out), "drop", "--message", "AIR_RATES", "--duration", "0.1", timeout=30)
-        assert gone.returncode == 2 and "catalogue file not found" in gone.stderr, gone.stderr
-        assert "give the DBC the run flies with --dbc" in gone.stderr
+        assert gone.returncode == 0 and "note:" not in gone.stderr, gone.stderr
         stand_in = fswemu("inject", str(out), "drop", "--message", "AIR_RATES", "--duration", "0.3",
                           "--dbc", str(copy), timeout=30)
         assert stand_in.returncode == 0, stand_in.stderr
@@ -58,7 +70,7 @@ def test_dbc_with_a_run_directory_agrees_stands_in_or_is_refused_saying_why(tmp_
         stop(run)  # only after a failed assertion: the run ends by itself
     texts = [json.loads(d)["message"] for _t, _n, d in iter_topic_data(out / "run.mcap", ["/run/events"])]
     over = [t for t in texts if t.startswith("fault over: drop")]
-    assert len(over) == 2 and "fault over: drop, 0 frame(s) hit" not in over, texts  # both hit the run's 0x102
+    assert len(over) == 4 and "fault over: drop, 0 frame(s) hit" not in over, texts  # all hit the run's 0x102
 
 
 def test_a_babble_id_that_is_not_a_number_is_a_one_line_usage_error(tmp_path: Path) -> None:

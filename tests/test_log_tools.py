@@ -149,3 +149,33 @@ def test_fswemu_info_on_a_missing_file_says_so(tmp_path: Path) -> None:
     for name in ("nothing.mcap", "summary.json"):
         r = fswemu("info", str(tmp_path / name))
         assert r.returncode == 2 and r.stderr.strip() == f"fswemu info: {tmp_path / name}: no such file"
+
+
+def _run_record_offset(path: Path) -> int:
+    from tools.runlog._format import MetadataRec
+    from tools.runlog._scan import Scanner
+
+    with path.open("rb") as f:
+        return next(e.offset for e in Scanner(f, path.stat().st_size, materialize=False)
+                    if isinstance(e, MetadataRec) and e.name == "run")
+
+
+@pytest.mark.parametrize(
+    "cmd", [("info",), ("review",), ("replay",), ("export", "--topic", "/fsw/frame", "OUT")], ids=lambda c: c[0]
+)
+def test_a_log_cut_before_its_run_record_is_said_to_be_cut_short_not_foreign(
+    cmd: tuple[str, ...], run_log: Path, tmp_path: Path
+) -> None:
+    at = _run_record_offset(run_log)
+    data = run_log.read_bytes()
+    assert at > 5000  # `head -c 5000 run.mcap`: in the schemas and channels
+    for size in (5000, at, at + 20):  # among the definitions, right before the record, torn inside it
+        cut = tmp_path / f"cut{size}.mcap"
+        cut.write_bytes(data[:size])
+        out = tmp_path / "out.csv"
+        r = fswemu(cmd[0], str(cut), *(str(out) if a == "OUT" else a for a in cmd[1:]))
+        assert r.returncode == 2 and "Traceback" not in r.stderr and r.stderr.count("\n") == 1, r.stderr
+        assert r.stderr.startswith(
+            f"fswemu {cmd[0]}: {cut}: the log is cut short before its 'run' record ({size} bytes:"
+        ), r.stderr
+        assert "not a fswemu run log" not in r.stderr and not out.exists()

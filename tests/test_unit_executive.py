@@ -623,3 +623,39 @@ def test_a_budget_change_from_the_ground_obeys_the_schedules_max_utilisation(tmp
     with pytest.raises(ParamError, match="max_utilisation_pct"):
         ParamTable.collect(ex).set("BUD_LATERAL_LAW", 7000)
     assert ex.budget_ns("lateral_law") == 6_500_000
+
+
+# -- run-time overrun requests ---------------------------------------------------------------------------
+
+
+def _overrun(rig: Rig, **keys: Any) -> dict[str, Any] | None:
+    fault = {"kind": "overrun", "task": "lateral_law", "extra_us": 100, **keys}
+    return rig.ex.control({"op": "inject", "fault": fault})
+
+
+def test_an_overrun_request_on_frames_already_started_is_refused_whole() -> None:
+    rig = Rig()
+    rig.run_fed(range(5))  # frames 0..4 have run: the executive is at frame 5
+    answer = _overrun(rig, frames=[3, 7])
+    assert answer is not None and answer["ok"] is False
+    assert "frames = minor frame 3, already started (the executive is at frame 5): nothing armed" in answer["error"]
+    ev = [e for e in rig.link.events() if e["name"] in ("fault_refused", "fault_armed")]
+    assert [(e["name"], e["level"]) for e in ev] == [("fault_refused", EVENT_WARNING)] and "frame 3" in ev[0]["text"]
+    # an --at inside a frame that has started: that frame's overrun would never be burnt
+    answer = _overrun(rig, at_s=0.045, duration_s=0.02)
+    assert answer is not None and "at_s = 0.045 falls in minor frame 4, already started" in answer["error"]
+    assert all(not s.inject_ns for s in rig.ex._slots_by_activity.values())
+    rig.run_fed(range(5, 8))
+    assert rig.ex.counters.injected_faults == 0  # frame 7 was not hit by the refused request
+
+
+def test_an_identical_overrun_request_is_not_armed_twice() -> None:
+    rig = Rig()
+    assert _overrun(rig, frames=[3]) == {"op": "inject", "ok": True, "owner": "fsw", "at_s": 0.0}
+    answer = _overrun(rig, frames=[3])
+    assert answer is not None and answer["ok"] is False and "is already armed on frames 3..3" in answer["error"]
+    assert _overrun(rig, frames=[3], extra_us=200) is not None  # another fault: stacked on purpose
+    rig.run_fed(range(4))
+    assert [e["text"] for e in rig.link.events() if e["name"] == "injected_overrun"] == [
+        "injected overrun: lateral_law burned 300 µs extra in frame 3"
+    ]

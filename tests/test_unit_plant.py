@@ -428,3 +428,95 @@ def test_an_attitude_loop_too_stiff_for_the_rk4_step_is_refused_naming_the_key()
         build("launch_vehicle.acs_natural_frequency_rad_s=60")
     build("launch_vehicle.acs_natural_frequency_rad_s=60", "plant.max_step_ms=20")  # a shorter step flies it
     build("launch_vehicle.acs_natural_frequency_rad_s=49")  # 2 x 0.7 x 49 x 0.04 = 2.74: still damped
+
+
+# -- run-time fault requests the plant cannot act on --------------------------------------------------------
+
+
+def _telemetry_events(pl: Plant) -> list[tuple]:
+    """The events the plant put in its telemetry since the last call (level, name, text, t_ns)."""
+    from bus.telemetry import JSON_BODY, REC_EVENT, RecordReader
+
+    reader = RecordReader()
+    reader.feed(bytes(pl._tel.buffer))
+    pl._tel.buffer.clear()
+    out = []
+    for rec in reader:
+        if rec[0] == REC_EVENT:
+            _kind, t_ns = JSON_BODY.unpack_from(rec)
+            body = json.loads(rec[JSON_BODY.size :])
+            out.append((body["level"], body["name"], body["text"], t_ns))
+    return out
+
+
+def _request(pl: Plant, fault: dict[str, object], t_ns: int = TICK) -> tuple[dict[str, object] | None, list[tuple]]:
+    # the faults' own events, and the plant's on the request (refused, armed), which go to its telemetry: read
+    # there, not by replacing the plant's method (the compiled Plant's methods cannot be replaced)
+    events: list[tuple] = []
+    pl.faults.on_event = lambda *e: events.append(e)
+    _telemetry_events(pl)
+    answer = pl.control({"op": "inject", "fault": fault}, t_ns)
+    return answer, events + _telemetry_events(pl)
+
+
+@pytest.mark.parametrize(
+    ("fault", "says"),
+    [
+        # a catalogue message this run's plant never sends: armed, it logged injected_stale and nothing changed
+        ({"kind": "stale", "message": "ROBOT_JOINTS"}, "this run's plant does not send ROBOT_JOINTS (it sends "),
+        ({"kind": "stuck", "message": "SYNC"}, "message = 'SYNC' is the lockstep's time, not a sensor"),
+        # a window between two ticks: no instant to act at
+        (
+            {"kind": "bias", "message": "AIR_RATES", "at_s": 1.0005, "duration_s": 0.0005, "bias": 1.0},
+            "holds no instant the fault can act at (the plant ticks every 10 ms; the next is 1.01 s)",
+        ),
+        ({"kind": "sync_lost", "at_s": 30.0}, "at_s = 30 is at or after the run's end (20 s)"),
+    ],
+)
+def test_a_fault_request_the_plant_cannot_act_on_is_refused_with_a_warning(fault: dict[str, object], says: str) -> None:
+    pl = plant()
+    answer, events = _request(pl, fault)
+    assert answer is not None and answer["ok"] is False and says in str(answer["error"])
+    assert [(e[0], e[1]) for e in events] == [(3, "fault_refused")] and says in events[0][2]
+    assert not pl.faults.armed
+
+
+def test_an_identical_fault_request_is_not_armed_twice() -> None:
+    pl = plant()
+    bias = {"kind": "bias", "message": "AIR_RATES", "at_s": 5.0, "duration_s": 0.1, "bias": 0.5}
+    answer, _ = _request(pl, bias)
+    assert answer == {"op": "inject", "ok": True, "owner": "plant", "at_s": 5.0}
+    answer, events = _request(pl, bias)  # a retried request: the bias would be doubled
+    assert answer is not None and answer["ok"] is False and "is already armed" in str(answer["error"])
+    assert [e[1] for e in events] == ["fault_refused"] and len(pl.faults.armed) == 1
+    assert _request(pl, {**bias, "at_s": 6.0})[0] == {"op": "inject", "ok": True, "owner": "plant", "at_s": 6.0}
+    _request(pl, {"kind": "plant_crash", "at_s": 7.0})
+    answer, _ = _request(pl, {"kind": "plant_crash", "at_s": 8.0})
+    assert answer is not None and "the plant is to crash already, plant_crash at 7 s" in str(answer["error"])
+
+
+def test_a_plant_crash_is_stamped_in_the_tick_it_happens_in_before_what_it_causes(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # lockstep: the crash at tick k comes before tick k's SYNC, so the flight software is still in frame k - 1
+    # and stamps its plant_lost there; the cause must not come after it on the timeline
+    import sim_plant.process as process
+
+    class Exited(Exception):
+        pass
+
+    def exit_(status: int) -> None:
+        raise Exited(status)
+
+    monkeypatch.setattr(process.os, "_exit", exit_)
+    pl = plant()
+    _request(pl, {"kind": "plant_crash", "at_s": 1.5})
+    events: list[tuple] = []
+    pl.faults.on_event = lambda *e: events.append(e)
+    for k in range(150):
+        pl.begin_tick(k)
+    with pytest.raises(Exited, match="70"):
+        pl.begin_tick(150)
+    ((_level, name, text, t_ns),) = events
+    assert name == "injected_plant_crash" and t_ns == 149 * TICK
+    assert "the plant dies after its tick at 1.49 s, before the next" in text

@@ -14,6 +14,7 @@ import argparse
 import hashlib
 import json
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -28,6 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "lateral.toml"
 DURATION_S = 3.0
 RUN_TIMEOUT_S = 300.0  # a 3 s case takes a few seconds: this is a hung run
+INTERRUPT_GRACE_S = 10.0  # after Ctrl-C, for the case's run to close its log (it takes well under a second)
 
 
 @dataclass(frozen=True)
@@ -230,6 +232,50 @@ class RunFailed(Exception):
     """A case's run left no summary.json to judge it by (killed, refused, its --out not writable): why, in one line."""
 
 
+class RunInterrupted(KeyboardInterrupt):
+    """Ctrl-C while a run was flying, once that run has ended: ``how`` says how it ended (its log closed or not).
+
+    A KeyboardInterrupt still, so that nothing that handles a case's failure takes it for one."""
+
+    def __init__(self, how: str) -> None:
+        super().__init__(how)
+        self.how = how
+
+
+class CatalogueInterrupted(KeyboardInterrupt):
+    """Ctrl-C during the catalogue: the cases judged before it (``done``), and where it came (``at``, ``how``)."""
+
+    def __init__(self, done: list[CaseResult], at: str, how: str) -> None:
+        super().__init__(at)
+        self.done = done
+        self.at = at
+        self.how = how
+
+
+def _wait_interrupted(proc: subprocess.Popen[str], out: Path) -> str:
+    """After Ctrl-C: the run had the same SIGINT (one process group) and closes its log by itself, so wait for it
+    (bounded), killing it only past INTERRUPT_GRACE_S; how it ended, in words."""
+    # a second Ctrl-C must not end the wait (and leave the run behind); the wait is bounded in any case
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        try:
+            _out, err = proc.communicate(timeout=INTERRUPT_GRACE_S)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.communicate()
+            return (
+                f"its run did not end within {INTERRUPT_GRACE_S:g} s of the interrupt and was killed: "
+                f"{out / 'run.mcap'} may be cut short ('fswemu salvage' rebuilds what it holds)"
+            )
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    rc = proc.returncode
+    if (out / "summary.json").exists():
+        return f"its run closed its log and exited with status {rc}: {out / 'run.mcap'}"
+    said = _last_line(err)
+    return f"its run exited with status {rc} without a summary.json" + (f" ({said})" if said else "")
+
+
 def _last_line(text: str | None) -> str:
     lines = [ln.strip() for ln in (text or "").splitlines() if ln.strip()]
     return lines[-1] if lines else ""
@@ -244,21 +290,26 @@ def _run(out: Path, sets: Sequence[str], mode: str, duration_s: float) -> dict[s
     cmd += ["--mode", mode]
     for s in sets:
         cmd += ["--set", s]
+    # stderr kept: when the run leaves no summary.json, its last line is the only account of why
+    # (the runner's children die with it on the timeout's kill: PR_SET_PDEATHSIG). Not subprocess.run: on
+    # Ctrl-C it kills the child a quarter of a second later, which can cut short the closing of its log.
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+    )
     try:
-        # stderr kept: when the run leaves no summary.json, its last line is the only account of why
-        # (the runner's children die with it on the timeout's kill: PR_SET_PDEATHSIG)
-        proc = subprocess.run(
-            cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, timeout=RUN_TIMEOUT_S,
-            check=False,
-        )
+        _stdout, stderr = proc.communicate(timeout=RUN_TIMEOUT_S)
     except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
         raise RunFailed(f"fswemu run did not finish within {RUN_TIMEOUT_S:g} s and was killed") from None
+    except KeyboardInterrupt:
+        raise RunInterrupted(_wait_interrupted(proc, out)) from None
     try:
         summ = json.loads((out / "summary.json").read_text())
     except (OSError, ValueError) as exc:
         rc = proc.returncode
         how = f"was killed by signal {-rc}" if rc is not None and rc < 0 else f"exited with status {rc}"
-        said = _last_line(proc.stderr)
+        said = _last_line(stderr)
         why = "no summary.json" if isinstance(exc, FileNotFoundError) else f"summary.json unreadable ({exc})"
         raise RunFailed(f"fswemu run {how}, {why}" + (f": {said}" if said else "")) from None
     if not isinstance(summ, dict):
@@ -351,20 +402,32 @@ def run_catalogue(work: Path, only: Sequence[str] = (), progress: bool = True) -
     work.mkdir(parents=True, exist_ok=True)
     cases = [c for c in CASES if not only or c.name in only or c.fault["kind"] in only]
     baselines: dict[str, tuple[dict[str, Any], str | None] | str] = {}  # a mode's clean run, or why it failed
-    results = []
-    for i, case in enumerate(cases):
-        if case.mode not in baselines:
-            baselines[case.mode] = _baseline(work, case.mode)
-        if progress:
-            print(f"  [{i + 1}/{len(cases)}] {case.name} ...", end="", file=sys.stderr, flush=True)
-        clean = baselines[case.mode]
-        if isinstance(clean, str):  # "rose" means against the clean run: without one, nothing can be judged
-            r = failed_case(case, f"not run: the clean {case.mode} run to compare with failed: {clean}")
-        else:
-            r = run_case(case, work, *clean)
-        if progress:
-            print(" ok" if r.passed else " FAILED: " + "; ".join(r.problems), file=sys.stderr)
-        results.append(r)
+    results: list[CaseResult] = []
+    at = "before the first case"
+    started_line = False
+    try:
+        for i, case in enumerate(cases):
+            if case.mode not in baselines:
+                at = f"in the clean {case.mode} run, before case {case.name} ({i + 1}/{len(cases)})"
+                baselines[case.mode] = _baseline(work, case.mode)
+            at = f"in case {case.name} ({i + 1}/{len(cases)})"
+            if progress:
+                print(f"  [{i + 1}/{len(cases)}] {case.name} ...", end="", file=sys.stderr, flush=True)
+                started_line = True
+            clean = baselines[case.mode]
+            if isinstance(clean, str):  # "rose" means against the clean run: without one, nothing can be judged
+                r = failed_case(case, f"not run: the clean {case.mode} run to compare with failed: {clean}")
+            else:
+                r = run_case(case, work, *clean)
+            if progress:
+                print(" ok" if r.passed else " FAILED: " + "; ".join(r.problems), file=sys.stderr)
+                started_line = False
+            results.append(r)
+    except KeyboardInterrupt as exc:
+        if started_line:
+            print(" interrupted", file=sys.stderr)
+        how = exc.how if isinstance(exc, RunInterrupted) else ""
+        raise CatalogueInterrupted(results, at, how) from None
     return results
 
 
@@ -405,9 +468,11 @@ def render_doc(results: Sequence[CaseResult]) -> str:
         "```",
         "",
         "At run time: `fswemu inject OUT_DIR drop --message AIR_RATES --duration 0.2` (OUT_DIR is the run's",
-        "`--out`; its run.json names the bus socket, its scenario the catalogue whose CAN IDs are hit; `--dbc`",
-        "is for a bare socket: with OUT_DIR it stands in for the run's DBC if that file is gone, and otherwise",
-        "must give the run's CAN IDs, refused naming the first message that differs), or",
+        "`--out`; its run.json names the bus socket, its log the catalogue whose CAN IDs are hit: the DBC its",
+        "run.mcap recorded as it started (`catalogue.dbc`), whatever the DBC file says now, an edit since being",
+        "noted, not taken; `--dbc` is for a bare socket: with OUT_DIR it must give the run's CAN IDs, refused",
+        "naming the first message that differs, and stands in for the run's DBC file only for an older run whose",
+        "log holds none, when that file is gone), or",
         "MAVLink `MAV_CMD_USER_1` (docs/mavlink.md). Without `--at` the fault starts at once. Kind-specific keys,",
         "each also an inject flag (`delay_ms` is `--delay-ms`, `frames` is `--frames 300,301`): `attempts`",
         "(corrupt, 1..32), `delay_ms` (delay), `id` (babble; past 0x7FF a 29-bit frame's), `node` (bus_off),",
@@ -427,7 +492,20 @@ def render_doc(results: Sequence[CaseResult]) -> str:
         "the last), or when its owner is not on the bus, or an `--at` already past, and inject given OUT_DIR an",
         "overrun's `--frames` the run has already started (a refusal is exit 2, as for any bad input; exit 1 is",
         "no answer from the hub); the faults still armed when a run ends end with it. Times are bounded (at",
-        "most 1e7 s), an ended run's directory is refused by name.",
+        "most 1e7 s), an ended run's directory is refused by name. The owner makes the same checks on a request",
+        "that reaches it any other way (a bare socket, a MAVLink command): the plant refuses a message it does not",
+        "send, a window with no tick or send of its message in it, a start at or after the run's end, a fault",
+        "identical to one already armed and a second crash; the executive an overrun on a frame that has started",
+        "(`--frames`, or an `--at` inside a running frame: the whole request) and one identical to an overrun",
+        "already armed. Each refusal is a `fault_refused` warning and nothing is armed; on a bare socket inject",
+        "still says 'handed to' the owner (the hub does not pass the owner's answer back yet). In lockstep a",
+        "`plant_crash`'s `injected_plant_crash` is stamped at the plant's last tick, before the `plant_lost` it",
+        "causes.",
+        "",
+        "Ctrl-C during `fswemu faults` lets the case in flight close its log (its run has the same Ctrl-C; it is",
+        "killed only if it takes more than 10 s), keeps the runs and results of the cases done so far (`--json`",
+        "prints them; `--doc` is not written, it is the whole catalogue's table) and exits 130 with a line saying",
+        "where it stopped.",
         "",
         "## The catalogue",
         "",
@@ -497,7 +575,8 @@ def add_parser(sub: Any) -> None:
         "faults",
         help="fly every fault of the catalogue once, check detection, logging and response; write docs/faults.md",
         description="Runs one short lateral run per fault (about a minute in all) and checks that each fault is "
-        "detected (counter), logged (event) and handled per its documented response, with a complete log.",
+        "detected (counter), logged (event) and handled per its documented response, with a complete log. "
+        "Ctrl-C lets the case in flight close its log, keeps the cases done so far and exits 130.",
     )
     p.add_argument("--out", default="runs/faults", help="where the runs go (default runs/faults)")
     p.add_argument("--doc", help="write the generated table here (e.g. docs/faults.md)")
@@ -522,28 +601,51 @@ def cmd_faults(a: argparse.Namespace) -> int:
             why = "is a directory" if doc.is_dir() else f"no directory {doc.parent} to write it in"
             print(f"fswemu faults: --doc {a.doc}: {why}", file=sys.stderr)
             return 2
-    results = run_catalogue(Path(a.out).absolute(), a.only)  # relative to where the user is
+    work = Path(a.out).absolute()  # relative to where the user is
+    try:
+        results = run_catalogue(work, a.only)
+    except CatalogueInterrupted as stop:
+        return _report_interrupted(a, work, stop)
     if a.doc:
         Path(a.doc).write_text(render_doc(results))
     if a.json:
-        print(
-            json.dumps(
-                [
-                    {
-                        "name": r.case.name,
-                        "passed": r.passed,
-                        "problems": r.problems,
-                        "counters": r.counters,
-                        "events": r.events,
-                        "complete": r.complete,
-                    }
-                    for r in results
-                ],
-                indent=2,
-            )
-        )
+        _print_json(results)
     failed = [r.case.name for r in results if not r.passed]
     print(f"fswemu faults: {len(results) - len(failed)}/{len(results)} faults detected, logged and handled")
     if failed:
         print(f"fswemu faults: FAILED: {', '.join(failed)}", file=sys.stderr)
     return 1 if failed else 0
+
+
+def _print_json(results: Sequence[CaseResult]) -> None:
+    rows = [
+        {
+            "name": r.case.name,
+            "passed": r.passed,
+            "problems": r.problems,
+            "counters": r.counters,
+            "events": r.events,
+            "complete": r.complete,
+        }
+        for r in results
+    ]
+    print(json.dumps(rows, indent=2))
+
+
+def _report_interrupted(a: argparse.Namespace, work: Path, stop: CatalogueInterrupted) -> int:
+    """Ctrl-C: the cases judged so far stand (--json prints them; every run's directory stays in ``work``), the
+    table is not written (it is the whole catalogue's), and one line says where it stopped."""
+    done = stop.done
+    if a.json:
+        _print_json(done)
+    failed = [r.case.name for r in done if not r.passed]
+    judged = f"{len(done)} case(s) done, {len(done) - len(failed)} passed" + (
+        f" (FAILED: {', '.join(failed)})" if failed else ""
+    )
+    parts = [f"fswemu faults: interrupted (Ctrl-C) {stop.at}", judged, f"their runs are in {work}"]
+    if stop.how:
+        parts.append(stop.how)
+    if a.doc:
+        parts.append(f"--doc {a.doc} not written")
+    print("; ".join(parts), file=sys.stderr)
+    return 128 + signal.SIGINT

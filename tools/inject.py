@@ -33,7 +33,9 @@ def add_parser(sub: Any) -> None:
         "inject",
         help="inject a fault into a running bus (drop, corrupt, delay, stale, nan, overrun, plant_crash, ...)",
         description=f"Inject a fault into a running run. Kinds (and who applies them): {kinds}. "
-        "Without --at the fault starts at once (the owner's next tick or frame).",
+        "Without --at the fault starts at once (the owner's next tick or frame). Given a run's directory, the "
+        "message names and CAN IDs are those of the catalogue the run flies: the DBC its log (run.mcap, "
+        "catalogue.dbc) recorded as it started, whatever the DBC file says now (an edit since is noted, not taken).",
     )
     p.add_argument("channel", help="bus socket, or a run's --out directory (its run.json names the socket)")
     p.add_argument("kind", choices=FAULT_KINDS, help="fault kind")
@@ -58,7 +60,8 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--dbc",
         help="catalogue the message names come from, for a bus socket CHANNEL (default: the built-in one; "
-        "a run's directory names its own: there --dbc stands in for it if its file is gone, and must agree with it)",
+        "a run's directory brings its own, from its log: there --dbc must agree with it, and stands in for the "
+        "run's DBC file only for a run whose log holds none, an older one, if that file is gone)",
     )
     p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the hub's answer")
     p.set_defaults(fn=cmd_inject)
@@ -101,23 +104,65 @@ def run_resolved(out: Path) -> dict[str, Any] | None:
     return resolved if isinstance(resolved, dict) else None
 
 
-def run_catalogue(resolved: dict[str, Any], dbc: str | None = None) -> Catalogue:
+def flown_catalogue(out: Path, resolved: dict[str, Any]) -> Catalogue | None:
+    """The catalogue the run in ``out`` flies: the DBC its log recorded as it started (catalogue.dbc), with the
+    scenario's periods and offsets. None when its log holds none (an older run, a log not opened yet, no log):
+    then the run's DBC file is all there is to go by."""
+    from tools.flightfiles import recorded_catalogue
+    from tools.runlog.reader import read_early_attachment
+
+    log = out / "run.mcap"
+    try:
+        text = read_early_attachment(log, "catalogue.dbc")  # the start of the log only: it is still being written
+    except (OSError, ValueError):  # no log, or not an MCAP
+        return None
+    if text is None:
+        return None
+    try:
+        return recorded_catalogue(resolved, {"catalogue.dbc": text}, log)
+    except CatalogueError as exc:
+        raise FaultError(f"the catalogue the run flies: {exc}") from None
+
+
+def changed_dbc_note(resolved: dict[str, Any], flown: Catalogue | None) -> str | None:
+    """What to tell a user whose DBC file is no longer the one the run flies (edited since it started)."""
+    named = resolved.get("bus", {}).get("dbc")
+    if flown is None or not named:
+        return None
+    try:
+        if Path(named).read_bytes() == flown.text:
+            return None
+    except OSError:
+        return None  # gone: nothing on disk to mistake for the run's catalogue
+    return (
+        f"{named} has changed since the run started: the run flies, and inject takes, the catalogue it started "
+        "with (its run.mcap's catalogue.dbc)"
+    )
+
+
+def run_catalogue(resolved: dict[str, Any], dbc: str | None = None, flown: Catalogue | None = None) -> Catalogue:
     """The catalogue the run flies: its own DBC, periods and offsets (its CAN IDs, not the built-in ones).
 
-    The run names its DBC ([bus] dbc in scenario.resolved.json), so ``dbc`` (``--dbc``) is not needed; it stands
-    in for the run's file when that cannot be read any more (moved, deleted, another checkout), and otherwise
-    must give the same CAN IDs: the run flies the IDs it started with, whatever the user's copy says."""
+    ``flown``: the DBC the run's log recorded as it started (``flown_catalogue``), which is what the run flies
+    whatever its file says now. Without one (an older run) the run's DBC file ([bus] dbc in
+    scenario.resolved.json) stands for it. ``dbc`` (``--dbc``) is not needed either way; it stands in for the
+    run's file when there is no ``flown`` and the file cannot be read any more (moved, deleted, another
+    checkout), and otherwise must give the same CAN IDs: the run flies the IDs it started with."""
     from tools.scenario import scenario_catalogue
 
     named = resolved.get("bus", {}).get("dbc")
-    try:
-        own: Catalogue | None = scenario_catalogue(resolved)
-    except CatalogueError as exc:
-        if dbc is None:
-            raise FaultError(
-                f"the run's catalogue: {exc} (give the DBC the run flies with --dbc, as a stand-in for its own)"
-            ) from None
-        own = None
+    where = f"this run flies {named} (its scenario.resolved.json, [bus] dbc)"
+    own: Catalogue | None = flown
+    if flown is not None:
+        where = "this run flies (its run.mcap's catalogue.dbc, recorded as it started)"
+    else:
+        try:
+            own = scenario_catalogue(resolved)
+        except CatalogueError as exc:
+            if dbc is None:
+                raise FaultError(
+                    f"the run's catalogue: {exc} (give the DBC the run flies with --dbc, as a stand-in for its own)"
+                ) from None
     if dbc is None and own is not None:
         return own
     try:
@@ -130,7 +175,6 @@ def run_catalogue(resolved: dict[str, Any], dbc: str | None = None) -> Catalogue
     theirs = {m.name: (m.frame_id, m.is_extended) for m in given.messages}
     for name in sorted(ids.keys() | theirs.keys()):
         if ids.get(name) != theirs.get(name):
-            where = f"this run flies {named} (its scenario.resolved.json, [bus] dbc)"
             raise FaultError(
                 f"--dbc {dbc}: {name} is {_id_text(theirs.get(name))} there, {_id_text(ids.get(name))} in the "
                 f"catalogue {where}: leave --dbc out, a run's directory brings its own catalogue"
@@ -292,8 +336,11 @@ def cmd_inject(a: argparse.Namespace) -> int:
     try:
         raw = fault_table(a)
         resolved = run_resolved(Path(a.channel)) if Path(a.channel).is_dir() else None
+        note = None
         if resolved is not None:
-            cat = run_catalogue(resolved, a.dbc)  # the run's CAN IDs: a DBC of its own may have moved them
+            flown = flown_catalogue(Path(a.channel), resolved)
+            note = changed_dbc_note(resolved, flown)
+            cat = run_catalogue(resolved, a.dbc, flown)  # the run's CAN IDs: a DBC of its own may have moved them
         else:
             try:
                 cat = load_catalogue(a.dbc)
@@ -301,14 +348,23 @@ def cmd_inject(a: argparse.Namespace) -> int:
                 raise FaultError(f"--dbc: {exc}") from None
         messages = [m.name for m in cat.messages]
         signals = {m.name: [s.name for s in m.signals if s.name != "counter"] for m in cat.messages}
-        fault = parse_fault(raw, f"fswemu inject {a.kind}", messages=messages, signals=signals)
+        try:
+            fault = parse_fault(raw, f"fswemu inject {a.kind}", messages=messages, signals=signals)
+        except FaultError as exc:
+            # a message added to the file since the run started is not one the run sends: say why it is unknown
+            raise FaultError(f"{exc} ({note})" if note else str(exc)) from None
         if not a.timeout > 0:
             raise FaultError(f"--timeout {a.timeout:g}: must be more than 0 s (the request goes out in any case)")
         if not a.timeout <= MAX_TIMEOUT_S:  # a socket's timeout is a C timeval: inf or 1e300 does not fit
             raise FaultError(f"--timeout {a.timeout:g}: must be at most {MAX_TIMEOUT_S:g} s")
         channel = resolve_channel(a.channel)
         if Path(a.channel).is_dir():
-            check_against_run(raw, Path(a.channel), f"fswemu inject {a.kind}", cat if resolved is not None else None)
+            try:
+                check_against_run(
+                    raw, Path(a.channel), f"fswemu inject {a.kind}", cat if resolved is not None else None
+                )
+            except FaultError as exc:
+                raise FaultError(f"{exc} ({note})" if note else str(exc)) from None
             if (Path(a.channel) / "summary.json").exists():
                 raise FaultError(f"{a.channel}: that run has ended (its summary.json is written): nothing to inject")
     except (FaultError, ValueError) as exc:
@@ -350,5 +406,7 @@ def cmd_inject(a: argparse.Namespace) -> int:
         return 2
     owner = reply.get("owner", fault.owner)
     when = f" from {reply['at_s']:g} s" if "at_s" in reply else ""
+    if note:
+        print(f"fswemu inject: note: {note}", file=sys.stderr)
     print(f"fswemu inject: {fault.describe()} handed to the {owner}{when}")
     return 0

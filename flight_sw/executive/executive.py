@@ -208,6 +208,7 @@ class Executive:
         self.post_frame: Callable[[int], None] | None = None  # hook(k): after frame k's outputs and records
         self.event_tap: Callable[[int, str, str, int, str], None] | None = None  # (level, name, text, t_ns, task)
         self.stop_reason: str | None = None  # request_stop: the time source ends the run at the next boundary
+        self._armed_overruns: list[dict[str, Any]] = []  # run-time overruns armed (control), as the uplink says
         inj_by_task: dict[str, dict[int, int]] = {}
         for inj in injections:
             if inj.kind != "overrun":
@@ -260,30 +261,57 @@ class Executive:
         return self._now_ns
 
     # -- run-time control ----------------------------------------------------------------------------
-    def control(self, msg: Mapping[str, Any]) -> None:
-        """A run-control message from the bus (the hub forwards run-time fault requests to every node)."""
+    def control(self, msg: Mapping[str, Any]) -> dict[str, Any] | None:
+        """A run-control message from the bus (the hub forwards run-time fault requests to every node).
+
+        An overrun is armed only on frames still ahead: one naming a frame that has started (``frames``, or an
+        ``at_s`` inside it) is refused whole, as is one identical to an overrun already armed on frames ahead
+        (a repeated request would burn its CPU twice). Returns the executive's answer to an overrun request
+        ({"ok": ...}; None: not one), for the requester once the hub passes node answers on."""
         if msg.get("op") != "inject":
-            return
+            return None
         try:
             fault = parse_fault(msg.get("fault") or {}, "run-time fault", tasks=self.task_names)
         except FaultError as exc:
             if (msg.get("fault") or {}).get("kind") == "overrun":
-                self.event(EVENT_WARNING, "fault_refused", str(exc))
-            return
+                return self._refuse_fault(str(exc))
+            return None
         if fault.owner != "fsw":
-            return  # another node's fault
+            return None  # another node's fault
         first = self.next_frame if fault.at_ns is None else fault.at_ns // self.period_ns
         extra = round(float(fault.params["extra_us"]) * 1000)
         frames = set(fault.params["frames"]) or set(range(first, first + frames_for(fault.duration_ns, self.period_ns)))
+        # frames before next_frame have started (lockstep: requests are read while waiting for the next SYNC):
+        # an overrun there is never burnt, so the request would be logged as armed and do less than it says
+        started = sorted(f for f in frames if f < self.next_frame)
+        if started:
+            shown = ", ".join(str(f) for f in started[:5]) + (", ..." if len(started) > 5 else "")
+            asked = f"at_s = {fault.at_ns / 1e9:g} falls in" if fault.at_ns is not None else "frames ="
+            return self._refuse_fault(
+                f"run-time fault: {fault.describe()}: {asked} minor frame{'s' if len(started) > 1 else ''} {shown}, "
+                f"already started (the executive is at frame {self.next_frame}): nothing armed; give frames "
+                f"from {self.next_frame} on, or leave --at out"
+            )
+        exact = {"kind": "overrun", "task": fault.params["task"], "extra_us": extra / 1000, "frames": sorted(frames)}
+        if exact in self._armed_overruns:
+            return self._refuse_fault(
+                f"run-time fault: {fault.describe()} is already armed on frames {exact['frames'][0]}.."
+                f"{exact['frames'][-1]}: an identical fault is not armed twice"
+            )
         for s in self._slots_by_activity.values():
             if s.activity.task == fault.params["task"]:
                 for f in frames:
                     s.inject_ns[f] = s.inject_ns.get(f, 0) + extra
+        self._armed_overruns.append(exact)
         t = first * self.period_ns
         self.event(EVENT_INFO, "fault_armed", f"run-time fault armed: {fault.describe()}", t_ns=t)
         # What replay needs to do the same (the extra CPU moves this run's output times in lockstep).
-        exact = {"kind": "overrun", "task": fault.params["task"], "extra_us": extra / 1000, "frames": sorted(frames)}
         self.telemetry.put(pack_json(REC_UPLINK, t, {"frame": first, "action": "fault_armed", "fault": exact}))
+        return {"op": "inject", "ok": True, "owner": "fsw", "at_s": t / 1e9}
+
+    def _refuse_fault(self, why: str) -> dict[str, Any]:
+        self.event(EVENT_WARNING, "fault_refused", why)
+        return {"op": "inject", "ok": False, "owner": "fsw", "error": why}
 
     # -- events -----------------------------------------------------------------------------------
     def event(self, level: int, name: str, text: str, *, t_ns: int | None = None, task: str = "") -> None:

@@ -74,6 +74,7 @@ from ._scan import MessageBatch, NotMcapError, Scanner, _chunk_records, _Unsuppo
 
 __all__ = [
     "CorruptLogError",
+    "CutBeforeRunRecordError",
     "EmptyLogError",
     "LogHealth",
     "LogSummary",
@@ -82,6 +83,7 @@ __all__ = [
     "check_log",
     "iter_messages",
     "read_attachments",
+    "read_early_attachment",
     "read_metadata",
     "read_run_summary",
     "read_summary",
@@ -458,7 +460,8 @@ class EmptyLogError(NotMcapError):
 def read_run_summary(path: PathLike) -> LogSummary:
     """``read_summary`` for the commands that inspect a run: a log that holds nothing is refused by name."""
     summ = read_summary(path)
-    if not summ.complete and not (summ.message_count or summ.topics or summ.attachment_names or summ.metadata):
+    held = summ.message_count or summ.topics or summ.schema_names or summ.attachment_names or summ.metadata
+    if not summ.complete and not held:
         size = os.stat(path).st_size
         raise EmptyLogError(
             f"{path}: holds no MCAP records ({size} bytes): nothing was logged (a run stopped as it opened its log?)"
@@ -470,15 +473,34 @@ class NotRunLogError(ValueError):
     """A readable MCAP file that no fswemu run (or replay) wrote: it has no ``run`` metadata record."""
 
 
+class CutBeforeRunRecordError(NotRunLogError):
+    """An unfinished MCAP that ends before its ``run`` metadata record: a log cut short, not another program's."""
+
+
 def require_run_log(path: PathLike, summ: LogSummary) -> None:
     """Refuse, by name, an MCAP that is not a fswemu run log (the stock ``mcap`` tools' output, another program's).
 
     Every run and replay writes its ``run`` metadata record as it opens the log, so even a crashed run's log
     has it; without it the topics, if any, are someone else's and the analyses would report nonsense.
     """
+    if "run" not in summ.metadata and _cut_before_run_record(summ):
+        size = os.stat(path).st_size
+        raise CutBeforeRunRecordError(
+            f"{path}: the log is cut short before its 'run' record ({size} bytes: only its schemas and channels): "
+            "nothing to read (a copy taken as the run opened its log, or a truncated file?)"
+        )
     if "run" not in summ.metadata:
         held = ", ".join(sorted(summ.metadata)) or "none"
         raise NotRunLogError(f"{path}: not a fswemu run log (no 'run' metadata record; metadata records: {held})")
+
+
+def _cut_before_run_record(summ: LogSummary) -> bool:
+    """Whether an unfinished log stops where a run's ``run`` record would still be to come.
+
+    A run (and a replay) writes its schemas and channels, then the ``run`` record, then its attachments and
+    messages: an unfinished file with definitions and nothing else was cut in that first stretch. One that
+    holds any other record (a metadata record, an attachment, a message) got past it without one."""
+    return not summ.complete and not (summ.metadata or summ.attachment_names or summ.message_count)
 
 
 def refuse_overwrite(out: PathLike, inputs: Iterable[PathLike], error: type[Exception]) -> None:
@@ -596,6 +618,22 @@ def read_attachments(path: PathLike) -> dict[str, bytes]:
             for event in Scanner(f, size, path=path, materialize=False)
             if isinstance(event, AttachmentRec)
         }
+
+
+def read_early_attachment(path: PathLike, name: str) -> bytes | None:
+    """The data of the first attachment called ``name`` before the log's first message (None: there is none).
+
+    A run (and a replay) attaches what it flies as it opens its log, ahead of any message: this reads the
+    file from its start and stops there, so a log still being written costs its first records, not its
+    length, and a torn end is no matter. Its CRC is checked, as every sequential read checks it."""
+    f, size = _open(path)
+    with f:
+        for event in Scanner(f, size, path=path, materialize=False):
+            if isinstance(event, AttachmentRec) and event.name == name:
+                return event.data
+            if isinstance(event, MessageBatch):
+                return None
+    return None
 
 
 def read_metadata(path: PathLike) -> dict[str, dict[str, str]]:
