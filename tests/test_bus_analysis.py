@@ -11,6 +11,7 @@ import random
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import pytest
@@ -18,7 +19,8 @@ from conftest import SCENARIOS, fswemu, load_json
 
 from bus.analysis import ErrorModel, MessageTiming, analyse_bus, bit_time_ns, bus_load
 from bus.timing import frame_duration_ns
-from tools.bus_analyze import analyze_scenario, main_bus_analyze, scenario_catalogue
+from flight_sw.executive.task import Output
+from tools.bus_analyze import _decimation, analyze_scenario, main_bus_analyze, scenario_catalogue
 from tools.scenario import load_scenario
 
 C = 135_000  # one 8-byte standard frame at 1 Mbit/s, worst-case stuffed (bus/timing.py), ns
@@ -328,6 +330,53 @@ def test_a_task_faster_than_the_catalogue_period_is_analysed_at_its_rate(tmp_pat
     # ... and is analysed at n activations where the task is set to send more often
     fast = _analysis(SCENARIOS / "robot.toml", ["robot.drive_every=5"])
     assert fast["messages"]["ROBOT_DRIVE"]["period_ms"] == 10.0
+
+
+def _declaring(monkeypatch: pytest.MonkeyPatch, task: str, outputs: tuple[Output, ...]) -> None:
+    """Builds of the flight software from now on give ``task`` these declared outputs."""
+    import flight_sw.config
+
+    build = flight_sw.config.build_flight_software
+
+    def patched(resolved: dict[str, Any], catalogue: Any) -> Any:
+        fsw = build(resolved, catalogue)
+        fsw.tasks[task].outputs = outputs
+        return fsw
+
+    monkeypatch.setattr(flight_sw.config, "build_flight_software", patched)
+
+
+def test_the_period_of_a_decimated_output_is_what_the_task_declares(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The analysis read decimation from a table keyed by message name (ROBOT_DRIVE: the task's drive_every), so
+    # an output declared sent every n-th activation was analysed at every one, and ROBOT_DRIVE by the table
+    # whatever the task declared. Now the built task's Output.every is the one source.
+    sched = tmp_path / "hz1000.toml"
+    sched.write_text(HZ1000)
+    _declaring(monkeypatch, "lateral_law", (Output("ACCEL_CMD", every=4),))
+    a = _analysis(SCENARIOS / "lateral.toml", [f"executive.schedule={sched}"])
+    assert a["messages"]["ACCEL_CMD"]["period_ms"] == 4.0  # 4 activations 1 ms apart, under the catalogue's 10
+    monkeypatch.undo()
+    robot = tuple(Output(m) for m in ("ROBOT_QREF", "ROBOT_QDREF", "ROBOT_TFF", "ROBOT_GAINS", "ROBOT_DRIVE"))
+    _declaring(monkeypatch, "robot_joint", robot)  # ROBOT_DRIVE declared sent at every activation
+    assert _analysis(SCENARIOS / "robot.toml")["messages"]["ROBOT_DRIVE"]["period_ms"] == 2.0
+
+
+def test_a_message_of_several_outputs_is_as_frequent_as_their_activations_together() -> None:
+    def fsw(*outputs: tuple[Output, ...]) -> Any:
+        return SimpleNamespace(tasks={f"t{i}": SimpleNamespace(outputs=o) for i, o in enumerate(outputs)})
+
+    assert _decimation(fsw((Output("A", every=5), Output("B"))), "A") == 5
+    assert _decimation(fsw((Output("B"),)), "A") == 1
+    # two senders 5 activations apart each may send one activation apart together
+    assert _decimation(fsw((Output("A", every=5),), (Output("A", every=5),)), "A") == 1
+
+
+@pytest.mark.parametrize("every", [0, -1, True, 2.0])
+def test_an_output_sent_every_n_needs_a_whole_n_of_at_least_1(every: Any) -> None:
+    with pytest.raises(ValueError, match=r"output ACCEL_CMD: every = .* must be a whole number >= 1"):
+        Output("ACCEL_CMD", every=every)
 
 
 def test_the_breakdown_scale_does_not_depend_on_where_the_search_starts() -> None:

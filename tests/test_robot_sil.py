@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
@@ -104,6 +105,24 @@ def test_drive_message_goes_out_at_its_own_rate() -> None:
     task = _task(shaper="none")
     sent = [task.step(_ctx(k * 2_000_000, (0.0,) * 4))[4] is not None for k in range(101)]
     assert [k for k, s in enumerate(sent) if s] == [0, 50, 100]
+
+
+@pytest.mark.parametrize("every", [1, 7, 50])
+def test_declared_outputs_say_how_often_the_task_sends_them(every: int) -> None:
+    # The bus analysis takes ROBOT_DRIVE's period from the declaration (Output.every): it must be drive_every of
+    # this instance's configuration, and what step() does. A class-wide declaration could not follow the config.
+    task = _task(shaper="none", drive_every=every)
+    assert [(o.message, o.every) for o in task.outputs] == [
+        ("ROBOT_QREF", 1),
+        ("ROBOT_QDREF", 1),
+        ("ROBOT_TFF", 1),
+        ("ROBOT_GAINS", 1),
+        ("ROBOT_DRIVE", every),
+    ]
+    steps = [task.step(_ctx(k * 2_000_000, (0.0,) * 4)) for k in range(3 * every + 1)]
+    for i, o in enumerate(task.outputs):
+        sent = [k for k, out in enumerate(steps) if out[i] is not None]
+        assert {b - a for a, b in pairwise(sent)} == {o.every}, o.message
 
 
 def test_fblin_law_is_eq_6_and_falls_back_to_pd_when_measurements_are_stale() -> None:

@@ -7,12 +7,13 @@ The message set is the one a lockstep run actually queues (bus/analysis.py does 
   ``[bus] periods_ms`` overrides), queued exactly at the tick: no jitter;
 - the outputs of the scheduled tasks. A task sends an output at most once per activation, so the
   period is the shortest spacing of its activations in the schedule, whatever the catalogue period
-  says (a 1 kHz lateral_law sends ACCEL_CMD every 1 ms, not every 10); an output the task sends
-  every n-th activation only (DECIMATED_OUTPUTS: ROBOT_DRIVE, every ``drive_every``-th activation of
-  robot_joint) gets the smaller of the catalogue period and n activation spacings; a task at a lower
-  rate than the catalogue period gives the task's period (housekeeping at 1 Hz). A resumable task may send
-  when a job finishes in any later frame, so its outputs are sporadic: one minor frame apart at
-  least, one per release on average (the load and the deadline use that).
+  says (a 1 kHz lateral_law sends ACCEL_CMD every 1 ms, not every 10); an output the task declares
+  sent every n-th activation only (``Output(..., every=n)``, flight_sw/executive/task.py: ROBOT_DRIVE,
+  every ``drive_every``-th activation of robot_joint) gets the smaller of the catalogue period and n
+  activation spacings; a task at a lower rate than the catalogue period gives the task's period
+  (housekeeping at 1 Hz). A resumable task may send when a job finishes in any later frame, so its
+  outputs are sporadic: one minor frame apart at least, one per release on average (the load and the
+  deadline use that).
 
 When the flight software's frames (its outputs and FRAME_DONE) are queued. The lockstep executive
 queues them at max(CPU time, inputs in) (flight_sw/executive/executive.py run_frame). The inputs
@@ -135,22 +136,14 @@ def _gap_frames(frames: Sequence[int], n: int) -> int:
     return min(min(b - a for a, b in pairwise(frames)), frames[0] + n - frames[-1])
 
 
-# Outputs a task sends every n-th activation only, and the task setting that is n. Output (flight_sw/executive/
-# task.py) does not say so itself; any other output is sent at every activation of its task.
-DECIMATED_OUTPUTS = {"ROBOT_DRIVE": "drive_every"}
-
-
 def _decimation(fsw: Any, message: str) -> int:
-    """How many activations of its task apart ``message`` is sent (1: at every one)."""
-    attr = DECIMATED_OUTPUTS.get(message)
-    if attr is None:
-        return 1
-    every = [
-        int(getattr(task, attr))
-        for task in fsw.tasks.values()
-        if any(o.message == message for o in task.outputs) and isinstance(getattr(task, attr, None), int)
-    ]
-    return max(1, min(every, default=1))
+    """How many activations of its task apart ``message`` is sent at least (1: at every one).
+
+    The built task's declared output says (``Output.every``, flight_sw/executive/task.py). A message that more
+    than one output sends gets 1: the spacing of its sends is that of all its senders' activations together,
+    which n apart for each of them does not bound."""
+    every = [o.every for task in fsw.tasks.values() for o in task.outputs if o.message == message]
+    return every[0] if len(every) == 1 else 1
 
 
 def _scenario_traffic(resolved: dict[str, Any], catalogue: Catalogue) -> _Traffic:

@@ -33,6 +33,13 @@ class Input:
 @dataclass(frozen=True)
 class Output:
     message: str  # the task supplies every signal of the message except 'counter', in DBC order
+    # Two sends of the output are at least this many activations of the task apart (it returns None for it in
+    # between). The bus analysis takes the output's period from it: a task that decimates must declare it.
+    every: int = 1
+
+    def __post_init__(self) -> None:
+        if isinstance(self.every, bool) or not isinstance(self.every, int) or self.every < 1:
+            raise ValueError(f"output {self.message}: every = {self.every!r} must be a whole number >= 1")
 
 
 @dataclass(frozen=True)
@@ -79,7 +86,11 @@ class TaskContext:
 
 
 class Task(ABC):
-    """Base class of every scheduled task. Subclasses set ``name``, ``inputs`` and ``outputs``."""
+    """Base class of every scheduled task. Subclasses set ``name``, ``inputs`` and ``outputs``.
+
+    ``inputs`` and ``outputs`` may be class attributes or, where the configuration decides them (a freshness
+    limit, an output's ``every``), set per instance in ``__init__``: the executive and the tools read them from
+    the built task."""
 
     name: ClassVar[str]
     inputs: tuple[Input, ...] = ()

@@ -142,13 +142,6 @@ def shaper_for(kind: str, modes: Sequence[tuple[float, float]], mode_error: floa
 
 class RobotJointTask(Task):
     name = "robot_joint"
-    outputs = (
-        Output("ROBOT_QREF"),
-        Output("ROBOT_QDREF"),
-        Output("ROBOT_TFF"),
-        Output("ROBOT_GAINS"),
-        Output("ROBOT_DRIVE"),
-    )
 
     def __init__(self, cfg: dict[str, Any], period_s: float, minor_ns: int = 0) -> None:
         self.cfg = cfg
@@ -176,6 +169,14 @@ class RobotJointTask(Task):
         self.saturations = 0
         self.fallback_frames = 0
         self.drive_every = cfg["drive_every"]
+        # Per instance: ROBOT_DRIVE's decimation is configuration, and the bus analysis reads it from here.
+        self.outputs = (
+            Output("ROBOT_QREF"),
+            Output("ROBOT_QDREF"),
+            Output("ROBOT_TFF"),
+            Output("ROBOT_GAINS"),
+            Output("ROBOT_DRIVE", every=self.drive_every),
+        )
         self.drive_msg = (self.omega, self.zeta, LAWS.index(self.law), _SHAPER_CODE[cfg["shaper"]])
 
     @classmethod
