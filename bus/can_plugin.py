@@ -14,6 +14,7 @@ so a log taken in lockstep lines up with the run's MCAP. Frames sent from python
 from __future__ import annotations
 
 import contextlib
+import os
 import select
 from collections import deque
 from typing import Any
@@ -56,47 +57,142 @@ class FswemuBus(BusABC):
         self.channel_info = f"fswemu hub {channel}"
         self.channel = str(channel)
         # a monitor only listens: the hub batches its frames and holds a slow one's backlog apart from the nodes
-        # (a string from a command line's --monitor=true)
+        # (a string from a command line's --bus-kwargs monitor=true)
         self._monitor = monitor if isinstance(monitor, bool) else str(monitor).lower() in ("1", "true", "yes")
+        self._name = name
+        self._receive_own = receive_own_messages
         try:
             self._node = BusNode(
                 self.channel, name, role="monitor" if self._monitor else "node", receive_own=receive_own_messages
             )
         except BusConnectionError as exc:
             raise CanInitializationError(str(exc)) from exc
+        # the hub's bus model times every frame at its own rates: a bit rate asked for and not flown is refused
+        for key, flag, have in (
+            ("bitrate", "--bitrate", self._node.bitrate),
+            ("data_bitrate", "--data-bitrate", self._node.data_bitrate),
+        ):
+            want = kwargs.get(key)
+            if want is None:
+                continue
+            try:
+                same = int(want) == have
+            except (TypeError, ValueError):
+                same = False
+            if not same:
+                self._node.close()
+                raise CanInitializationError(
+                    f"the hub at {self.channel} runs at {key} {have} bit/s, not {want!r} "
+                    f"(start it with 'fswemu hub PATH {flag} N', or leave {key} out)"
+                )
         self._sock = self._node.sock
         self._sock.setblocking(False)
+        # One packet carries several frames (a monitor's batch, a node's frames of one instant): those not yet
+        # returned wait here, and ``_flag`` (an eventfd) is readable while they do. fileno() is an epoll of the
+        # socket and the flag, so that select() on the bus, and asyncio's add_reader in can.Notifier (one recv(0)
+        # a wake-up), see frames already read as well as those still in the socket.
         self._pending: deque[Message] = deque()
+        self._flag = os.eventfd(0, os.EFD_NONBLOCK | os.EFD_CLOEXEC)
+        self._flagged = False
+        self._ready = select.epoll()
+        self._ready.register(self._sock.fileno(), select.EPOLLIN)
+        self._ready.register(self._flag, select.EPOLLIN)
+        self._ended: str | None = None  # why the hub connection is over; raised once the frames before it are out
         self._fd = fd
         super().__init__(channel=channel, **kwargs)
         self._can_protocol = can.CanProtocol.CAN_FD if fd else can.CanProtocol.CAN_20
 
+    @property
+    def state(self) -> can.BusState:
+        """ERROR once the hub has gone, PASSIVE for a monitor (it only listens), else ACTIVE."""
+        if self._ended is not None:
+            return can.BusState.ERROR
+        return can.BusState.PASSIVE if self._monitor else can.BusState.ACTIVE
+
+    @state.setter
+    def state(self, new_state: can.BusState) -> None:
+        """PASSIVE: listen only, as a monitor (can.logger --passive); ACTIVE: a node again. The hub knows the
+        role from the connection, so a change joins anew: the frames already received are kept."""
+        if new_state == self.state:
+            return
+        if self._ended is not None or self._is_shutdown or new_state not in (can.BusState.ACTIVE, can.BusState.PASSIVE):
+            raise CanOperationError(f"fswemu bus: cannot go {new_state.name} from {self.state.name}")
+        monitor = new_state == can.BusState.PASSIVE
+        try:
+            role = "monitor" if monitor else "node"
+            node = BusNode(self.channel, self._name, role=role, receive_own=self._receive_own)
+        except BusConnectionError as exc:
+            raise CanOperationError(f"fswemu bus: {exc}") from exc
+        # what the old connection has already received is delivered first (the new one may repeat the last
+        # moment's frames: a duplicate rather than a gap)
+        self._read_socket()
+        self._ended = None  # the old connection's end, not the bus's
+        if self._pending and not self._flagged:
+            os.eventfd_write(self._flag, 1)
+            self._flagged = True
+        self._ready.unregister(self._sock.fileno())
+        self._node.close()
+        self._node, self._sock, self._monitor = node, node.sock, monitor
+        self._sock.setblocking(False)
+        self._ready.register(self._sock.fileno(), select.EPOLLIN)
+
     def fileno(self) -> int:
-        return self._sock.fileno()
+        return -1 if self._is_shutdown else self._ready.fileno()
+
+    def _pop(self) -> Message:
+        msg = self._pending.popleft()
+        if self._pending:
+            if not self._flagged:
+                with contextlib.suppress(OSError):  # shut down meanwhile, from another thread
+                    os.eventfd_write(self._flag, 1)
+                self._flagged = True
+        elif self._flagged:
+            with contextlib.suppress(OSError):
+                os.eventfd_read(self._flag)
+            self._flagged = False
+        return msg
 
     def _recv_internal(self, timeout: float | None) -> tuple[Message | None, bool]:
         if self._pending:
-            return self._pending.popleft(), False
+            return self._pop(), False
+        if self._ended is not None:
+            raise CanOperationError(self._ended)
         try:
-            ready, _, _ = select.select([self._sock], [], [], timeout)
+            # the flag too: nothing is pending here, so it is readable only when shutdown() wakes this wait
+            ready, _, _ = select.select([self._sock.fileno(), self._flag], [], [], timeout)
         except (OSError, ValueError) as exc:
-            raise CanOperationError(f"fswemu bus: {exc}") from exc
+            raise CanOperationError(self._why_over(f"fswemu bus: {exc}")) from exc
+        if self._is_shutdown:
+            raise CanOperationError(self._why_over(""))
         if not ready:
             return None, False
+        self._read_socket()
+        # the frames that came before the end are delivered first: a logger stopping on the error has them all
+        if self._pending:
+            return self._pop(), False
+        if self._ended is not None:
+            raise CanOperationError(self._ended)
+        return None, False
+
+    def _read_socket(self) -> None:
+        """Every packet the socket holds now into ``_pending``; the end of the connection into ``_ended``."""
         while True:
             try:
                 pkt = self._sock.recv(65536)
             except BlockingIOError:
-                break
+                return
             except OSError as exc:
-                raise CanOperationError(f"fswemu bus: {exc}") from exc
+                self._ended = self._why_over(f"fswemu bus: {exc}")
+                return
             if not pkt:
-                raise CanOperationError(f"fswemu bus: the hub at {self.channel} closed the bus")
+                self._ended = self._why_over(f"fswemu bus: the hub at {self.channel} closed the bus")
+                return
             if pkt[0] == PKT_FRAMES:
                 self._pending.extend(self._messages(pkt))
-        if self._pending:
-            return self._pending.popleft(), False
-        return None, False
+
+    def _why_over(self, text: str) -> str:
+        # shutdown() from another thread ends a recv() waiting here: that is no failure of the hub
+        return f"fswemu bus: {self.channel} is shut down" if self._is_shutdown else text
 
     def _messages(self, pkt: bytes) -> list[Message]:
         out = []
@@ -164,18 +260,28 @@ class FswemuBus(BusABC):
             if timeout is not None:
                 self._sock.settimeout(timeout)
             self._sock.send(pack_frames(self._node.node_id, [(TQ_NOW, msg.arbitration_id, flags, data)]))
-        except TimeoutError as exc:
+        except (TimeoutError, BlockingIOError) as exc:  # BlockingIOError: timeout=0 and the hub's queue full
             raise can.CanOperationError("fswemu bus: send timed out") from exc
+        except (BrokenPipeError, ConnectionResetError) as exc:
+            self._ended = f"fswemu bus: the hub at {self.channel} closed the bus"
+            raise CanOperationError(self._ended) from exc
         except OSError as exc:
             raise CanOperationError(f"fswemu bus: {exc}") from exc
         finally:
             self._sock.setblocking(False)
 
     def shutdown(self) -> None:
+        if self._is_shutdown:
+            return
         super().shutdown()
+        with contextlib.suppress(OSError):
+            os.eventfd_write(self._flag, 1)  # a recv() waiting in another thread returns: "is shut down"
         with contextlib.suppress(OSError):
             self._sock.setblocking(True)
         self._node.close()
+        self._ready.close()
+        with contextlib.suppress(OSError):
+            os.close(self._flag)
 
     @staticmethod
     def _detect_available_configs() -> list[can.typechecking.AutoDetectedConfig]:

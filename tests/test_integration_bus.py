@@ -148,6 +148,140 @@ def test_python_can_round_trip_through_the_hub(hub: tuple[Path, subprocess.Popen
             tap.send(can.Message(arbitration_id=0x203, data=bytes(8), is_extended_id=False))
 
 
+def test_select_and_asyncio_notifier_see_every_frame_of_a_packet(hub: tuple[Path, subprocess.Popen[str]]) -> None:
+    """Frames that came in one packet (a monitor's batch, a node's frames of one instant) wake select() on the
+    bus, and can.Notifier's asyncio reader (one recv(0) a wake-up), until the last one is returned."""
+    import asyncio
+
+    from bus.node import BusNode
+    from bus.wire import TQ_NOW
+
+    path, _ = hub
+    ids = list(range(0x300, 0x305))
+    with can.Bus(interface="fswemu", channel=str(path)) as rx, can.Bus(interface="fswemu", channel=str(path)) as rx2:
+        src = BusNode(path, "five-at-once")
+        try:
+            src.send_frames([(TQ_NOW, i, 0, bytes(8)) for i in ids])  # one packet of five frames
+            got = []
+            while True:
+                ready, _, _ = select.select([rx], [], [], 2.0)
+                if not ready:
+                    break
+                m = rx.recv(0)
+                if m is not None:
+                    got.append(m.arbitration_id)
+                    if len(got) == len(ids):
+                        break
+            assert got == ids
+
+            async def listen() -> list[int]:
+                reader = can.AsyncBufferedReader()
+                notifier = can.Notifier(rx2, [reader], loop=asyncio.get_running_loop())
+                try:
+                    return [(await asyncio.wait_for(reader.get_message(), 5.0)).arbitration_id for _ in ids]
+                finally:
+                    notifier.stop()
+
+            assert asyncio.run(listen()) == ids
+        finally:
+            src.close()
+
+
+def test_python_can_when_the_hub_goes_away_or_the_bus_is_shut_down(tmp_path: Path) -> None:
+    """The frames that arrived before the hub went away are returned before the error that says so; shutdown()
+    from another thread ends a recv() waiting there with 'is shut down', not a hub failure."""
+    import threading
+
+    path = tmp_path / "bus.sock"
+    proc = start_fswemu("hub", str(path))
+    try:
+        wait_for(path.exists, 10, "the hub socket")
+        with can.Bus(interface="fswemu", channel=str(path), receive_own_messages=True) as bus:
+            for i in (0x10, 0x11):
+                bus.send(can.Message(arbitration_id=i, data=b"a", is_extended_id=False))
+            wait_for(lambda: select.select([bus], [], [], 0)[0] != [], 10, "the echoes")
+            stop(proc)  # the hub goes away with the echoes read by nobody yet
+            assert [m.arbitration_id for m in (bus.recv(5), bus.recv(5))] == [0x10, 0x11]  # type: ignore[union-attr]
+            with pytest.raises(can.CanOperationError, match="closed the bus"):
+                bus.recv(5)
+            with pytest.raises(can.CanOperationError, match="closed the bus"):
+                bus.send(can.Message(arbitration_id=0x12, data=b"a", is_extended_id=False))
+            assert bus.state == can.BusState.ERROR
+        path = tmp_path / "bus2.sock"
+        proc = start_fswemu("hub", str(path))
+        wait_for(path.exists, 10, "the hub socket")
+        waiting = can.Bus(interface="fswemu", channel=str(path))
+        outcome: list[object] = []
+
+        def receive() -> None:
+            try:
+                outcome.append(waiting.recv(timeout=None))
+            except can.CanOperationError as exc:
+                outcome.append(exc)
+
+        t = threading.Thread(target=receive, daemon=True)
+        t.start()
+        time.sleep(0.3)
+        waiting.shutdown()
+        t.join(10)
+        assert not t.is_alive()
+        assert len(outcome) == 1 and "is shut down" in str(outcome[0])
+    finally:
+        stop(proc)
+
+
+def test_python_can_bitrate_and_state_are_the_hubs(hub: tuple[Path, subprocess.Popen[str]]) -> None:
+    """A bit rate the hub does not fly is refused by name (the bus model times frames at the hub's); the state
+    is ACTIVE for a node, PASSIVE for a monitor, and setting it (can.logger --active / --passive) makes the bus
+    that; python-can's command lines pass the plugin's own options as --bus-kwargs monitor=true."""
+    from bus.node import BusNode
+
+    path, _ = hub
+    with pytest.raises(can.CanInitializationError, match="runs at bitrate 1000000 bit/s, not 500000"):
+        can.Bus(interface="fswemu", channel=str(path), bitrate=500000)
+    with pytest.raises(can.CanInitializationError, match="runs at data_bitrate 2000000 bit/s, not 5000000"):
+        can.Bus(interface="fswemu", channel=str(path), data_bitrate=5000000)
+    with can.Bus(interface="fswemu", channel=str(path), bitrate=1000000, data_bitrate=2000000) as node, \
+            can.Bus(interface="fswemu", channel=str(path), monitor=True) as tap, \
+            can.Bus(interface="fswemu", channel=str(path)) as talker:
+        assert (node.state, tap.state) == (can.BusState.ACTIVE, can.BusState.PASSIVE)
+        node.state = can.BusState.ACTIVE
+        talker.send(can.Message(arbitration_id=0x210, data=bytes(8), is_extended_id=False))
+        wait_for(lambda: select.select([node], [], [], 0)[0] != [], 10, "the frame")
+        node.state = can.BusState.PASSIVE  # joins anew as a monitor, the frame already here kept
+        assert node.state == can.BusState.PASSIVE
+        with pytest.raises(can.CanOperationError, match="opened as a monitor"):
+            node.send(can.Message(arbitration_id=0x211, data=bytes(8), is_extended_id=False))
+        talker.send(can.Message(arbitration_id=0x212, data=bytes(8), is_extended_id=False))
+        first, second = node.recv(5), node.recv(5)
+        assert first is not None and second is not None and (first.arbitration_id, second.arbitration_id) == (
+            0x210, 0x212,
+        )
+        tap.state = can.BusState.ACTIVE
+        tap.send(can.Message(arbitration_id=0x213, data=bytes(8), is_extended_id=False))
+        heard = talker.recv(5)
+        assert heard is not None and heard.arbitration_id == 0x213
+    for args in (["--active"], ["--passive"], ["--bus-kwargs", "monitor=true"]):
+        logger = subprocess.Popen(
+            [sys.executable, "-m", "can.logger", "-i", "fswemu", "-c", str(path), *args],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
+        try:
+            assert logger.stdout is not None
+            line = ""
+            ready, _, _ = select.select([logger.stdout], [], [], 20)
+            while ready and "Connected to" not in line:
+                line = logger.stdout.readline()
+                if not line:
+                    break
+            assert "Connected to FswemuBus" in line, f"{args}: {logger.stderr.read() if logger.poll() else ''}"
+            probe = BusNode(path, "probe")  # the nodes the hub lists: a monitor is not one
+            probe.close()
+            assert ("python-can" in probe.nodes.values()) == (args == ["--active"]), args
+        finally:
+            stop(logger)
+
 def test_a_frame_no_can_controller_could_send_is_refused_and_never_stops_the_hub(
     hub: tuple[Path, subprocess.Popen[str]],
 ) -> None:

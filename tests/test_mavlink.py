@@ -727,3 +727,140 @@ def test_local_ned_is_earth_fixed_from_the_pad() -> None:
         n, e, d, vn, ve, vd = local_ned(r, v, t, site, r_pad)
         assert (n, e, d) == pytest.approx((100.0, 50.0, -20.0), abs=1e-6)
         assert (vn, ve, vd) == pytest.approx((0.0, 0.0, 0.0), abs=1e-9)
+
+
+# -- the link alone, driven frame by frame (lockstep, no plant, no bus) ------------------------------------
+class _Bench:
+    """A MavlinkLink on the lateral executive, its post-frame hook called here: every call reads the socket
+    (20 ms of simulation time apart, and more than 1 ms of wall time)."""
+
+    def __init__(self, url: str) -> None:
+        from flight_sw.mavlink.link import MavlinkLink
+
+        self.ex, cat = _lateral_executive(f'mavlink.url="{url}"')
+        self.link = MavlinkLink(self.ex, self.ex.tasks["mavlink"], cat)
+        self.k = 0
+
+    def frames(self, n: int = 3) -> None:
+        time.sleep(0.05)  # what was sent to the link has arrived
+        for _ in range(n):
+            time.sleep(0.002)
+            self.link.after_frame(self.k)
+            self.k += 2
+
+    def close(self) -> None:
+        self.link.close(self.k * self.ex.period_ns)
+
+
+def test_udpin_answers_go_to_the_ground_station_that_asked() -> None:
+    """udpin, two ground stations: the telemetry follows the last one that spoke, but an answer (PARAM_VALUE,
+    COMMAND_ACK, TIMESYNC, the parameter list) goes to the one that asked, even when the other spoke since."""
+    port = _free_udp_port()
+    bench = _Bench(f"udpin:127.0.0.1:{port}")
+    a = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255, source_component=190)
+    b = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=254, source_component=190)
+    try:
+        a.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        bench.frames()
+        a.mav.param_request_read_send(1, 1, b"LAT_LIM_ROLL", -1)
+        a.mav.command_long_send(1, 1, 520, 0, 0, 0, 0, 0, 0, 0, 0)
+        a.mav.timesync_send(0, 4242)
+        a.mav.param_request_list_send(1, 1)
+        b.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)  # b takes the stream over
+        bench.frames(6)
+        bench.link.replies.append((("STATUSTEXT", (6, b"to the stream", 0, 0)), None))
+        bench.frames(1)
+        got_a = []
+        while (m := a.recv_match(blocking=True, timeout=0.3)) is not None:
+            got_a.append(m)
+        got_b = []
+        while (m := b.recv_match(blocking=True, timeout=0.3)) is not None:
+            got_b.append(m)
+    finally:
+        bench.close()
+        a.close()
+        b.close()
+    kinds_a = [m.get_type() for m in got_a]
+    assert kinds_a.count("PARAM_VALUE") == 1 + len(bench.link.params)  # the read, then the whole list
+    assert [m.result for m in got_a if m.get_type() == "COMMAND_ACK"] == [MAV_RESULT_UNSUPPORTED]
+    assert [m.ts1 for m in got_a if m.get_type() == "TIMESYNC"] == [4242]
+    assert {m.get_type() for m in got_b} == {"STATUSTEXT"}  # the stream (its events) goes to b, no answers
+    assert any(m.text == "to the stream" for m in got_b) and not any(
+        m.get_type() == "STATUSTEXT" and m.text == "to the stream" for m in got_a
+    )
+
+
+def test_bad_bytes_beside_good_packets_are_logged_and_counted(ground: Ground) -> None:
+    """A datagram with a bad packet, junk or a cut packet next to a good one: the good one is performed, the
+    rest is counted (rx_bad) and logged as BAD_DATA like a wholly bad datagram; a fault command re-sent
+    (confirmation 1) gets the ACK the first copy got, FAILED when the fault could not be sent."""
+    import socket
+
+    from bus.telemetry import MAV_RX
+
+    h = example_handler()
+    gcs = mav.MAVLink(None, 255, 190)
+    good = bytes(gcs.param_request_list_encode(1, 1).pack(gcs))
+    bad = bytearray(good)
+    bad[-1] ^= 0xFF  # its CRC
+    for datagram, junk in ((bytes(bad) + good, bytes(bad)), (good + b"junk", b"junk"), (good + good[:7], good[:7])):
+        assert [m.get_type() for m in h.parse(datagram)] == ["PARAM_REQUEST_LIST"]
+        assert h.bad_data == [junk]
+    assert h.parse(good) and h.bad_data == []
+
+    bench = _Bench(f"udpout:127.0.0.1:{ground.port}")
+    fsw_port = bench.link.sock.getsockname()[1]
+    gcs_out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        gcs_out.sendto(b"junk" + good, ("127.0.0.1", fsw_port))
+        gcs_out.sendto(b"nothing but junk", ("127.0.0.1", fsw_port))
+        bench.frames()
+        assert bench.link.stats["rx_bad"] == 2 and bench.link.stats["rx_packets"] == 1
+        log = bytes(bench.link.tel.buffer)
+        assert log.count(b"junk") == 2 and b"nothing but junk" in log
+        assert bytes([MAV_RX]) in log
+        # no bus here: the fault command fails, and its re-sent copy is told so, not ACCEPTED
+        for confirmation in (0, 1):
+            cmd = gcs.command_long_encode(1, 1, MAV_CMD_INJECT_FAULT, confirmation, OVERRUN, 0.1, 2500, 0, 0, 0, 0)
+            gcs_out.sendto(cmd.pack(gcs), ("127.0.0.1", fsw_port))
+            bench.frames()
+            ack = ground.wait("COMMAND_ACK", timeout=5, command=MAV_CMD_INJECT_FAULT)
+            assert ack.result == mav.MAV_RESULT_FAILED
+    finally:
+        bench.close()
+        gcs_out.close()
+
+
+def test_nothing_is_changed_after_the_ground_ended_the_run() -> None:
+    """An abort ends the run at this boundary: a PARAM_SET or a command after it (the same datagram, the same
+    read) is refused, not logged as in force from a frame that never runs; a re-sent abort is ACCEPTED again."""
+    h = example_handler()
+    gcs = mav.MAVLink(None, 255, 190)
+    h.ended = True
+    acts = h.handle(gcs.param_set_encode(1, 1, b"LAT_LIM_ROLL", 2.5, 9))
+    assert not any(isinstance(a, SetParam) for a in acts)
+    assert [a.message[1][1] for a in acts if isinstance(a, Reply)] == [3.0]  # the value in force
+    assert any(isinstance(a, Note) and a.name == "param_refused" and "the run is ending" in a.text for a in acts)
+    acts = _cmd(h, MAV_CMD_DO_PAUSE_CONTINUE, 0)
+    assert _result(acts) == MAV_RESULT_DENIED and Hold() not in acts
+    acts = _cmd(h, MAV_CMD_DO_FLIGHTTERMINATION, 1)
+    assert _result(acts) == MAV_RESULT_ACCEPTED and not any(isinstance(a, Abort) for a in acts)
+
+    port = _free_udp_port()
+    bench = _Bench(f"udpout:127.0.0.1:{port}")
+    fsw = ("127.0.0.1", bench.link.sock.getsockname()[1])
+    import socket
+
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.sendto(
+                bytes(gcs.command_long_encode(1, 1, MAV_CMD_DO_FLIGHTTERMINATION, 0, 1, 0, 0, 0, 0, 0, 0).pack(gcs))
+                + bytes(gcs.param_set_encode(1, 1, b"LAT_LIM_YAW", 1.0, 9).pack(gcs)),
+                fsw,
+            )
+        bench.frames(1)
+        assert bench.ex.stop_reason is not None and bench.link.params.value("LAT_LIM_YAW") == 3.0
+        assert bench.link.stats["param_sets"] == 0 and bench.link.stats["param_refusals"] == 1
+        assert b'"param_set"' not in bytes(bench.link.tel.buffer)  # no /fsw/uplink record of a change
+    finally:
+        bench.close()

@@ -7,8 +7,8 @@ Entry points, for the link and for fuzzing:
 
 The handler touches no socket, no executive and no bus, and never raises: the ground station is outside
 the flight software's control. The link performs the actions at a minor-frame boundary (link.py). Its only
-state is the hold flag (kept by the link), the MAVLink parser's, and the last COMMAND_LONG answered (a
-re-sent command, confirmation > 0, gets the same answer and is not done twice).
+state is the hold and end flags (kept by the link), the MAVLink parser's, and the last COMMAND_LONG answered
+(a re-sent command, confirmation > 0, gets the same answer and is not done twice).
 
 Handled: PARAM_REQUEST_LIST, PARAM_REQUEST_READ, PARAM_SET (range-checked), COMMAND_LONG with
 MAV_CMD_DO_PAUSE_CONTINUE (hold / resume), MAV_CMD_DO_FLIGHTTERMINATION (abort: end the run), MAV_CMD_USER_1
@@ -153,14 +153,22 @@ class UplinkHandler:
     def __init__(self, ctx: UplinkContext) -> None:
         self.ctx = ctx
         self.held = False  # set by the link as it performs Hold / Resume
+        # set by the link as it performs Abort: the run ends at that boundary, so nothing after it can be in
+        # force in any frame (a change then would be logged as applied, and never flown)
+        self.ended = False
         self._parser: Any = None
         self._last_key: tuple[Any, ...] | None = None
         self._last_answer: list[Action] = []
         self.bad_packets = 0
+        # the undecodable bytes of the last datagram parse() was given, among its good packets or without them
+        # (bad CRC, junk, a packet cut short): the link logs them as BAD_DATA, as a wholly bad datagram
+        self.bad_data: list[bytes] = []
 
     # -- bytes in ----------------------------------------------------------------------------------------
     def parse(self, data: bytes) -> list[Any]:
-        """The MAVLink messages in a datagram (bad data is counted and dropped)."""
+        """The MAVLink messages in a datagram (bad data is counted, kept in ``bad_data`` and dropped)."""
+        bad: list[bytes] = []
+        self.bad_data = bad
         if self._parser is None:
             from pymavlink.dialects.v20 import common
 
@@ -171,19 +179,27 @@ class UplinkHandler:
         except Exception:  # pymavlink's parser on hostile bytes: a bad datagram, not a flight-software failure
             self.bad_packets += 1
             self._parser = None  # its state is unknown now: start afresh
+            bad.append(bytes(data))
             return []
-        if self._parser.buf_len():
-            # A datagram holds whole packets: the start of one left unfinished here is not continued by the
-            # next datagram, and kept, it swallowed the next one or two (a ground abort lost: tools/fuzz.py).
-            self.bad_packets += 1
-            self._parser = None
         out = []
         for m in msgs:
             if m.get_type() == "BAD_DATA":
                 self.bad_packets += 1
+                bad.append(bytes(m.get_msgbuf()))
             else:
                 out.append(m)
+        if self._parser.buf_len():
+            # A datagram holds whole packets: the start of one left unfinished here is not continued by the
+            # next datagram, and kept, it swallowed the next one or two (a ground abort lost: tools/fuzz.py).
+            self.bad_packets += 1
+            bad.append(bytes(self._parser.buf[self._parser.buf_index :]))
+            self._parser = None
         return out
+
+    def answered(self, ack: Message) -> None:
+        """The link's COMMAND_ACK for the command just handled, when the link decides it (a fault command's
+        ACCEPTED or FAILED depends on the bus): what a re-sent copy of that command is answered."""
+        self._last_answer = [Reply(ack)]
 
     def feed(self, data: bytes) -> list[Action]:
         """Every action the messages of ``data`` ask for, in order."""
@@ -234,6 +250,8 @@ class UplinkHandler:
             if name not in params:
                 return [Note(EVENT_WARNING, "param_refused", f"PARAM_SET {name!r}: no such parameter")]
             why = params.check(name, value)
+            if why is None and self.ended:
+                why = f"{name} not set: the run is ending (ended by the ground)"
             if why is not None:
                 # the unchanged value, so that the ground station shows what is in force
                 return [Reply(param_value(params, name)), Note(EVENT_WARNING, "param_refused", why)]
@@ -258,6 +276,11 @@ class UplinkHandler:
     def _do_command(self, cmd: int, p: list[float], src: tuple[int, int]) -> list[Action]:
         def deny(why: str, name: str = "command_refused") -> list[Action]:
             return [_ack(cmd, MAV_RESULT_DENIED, src), Note(EVENT_WARNING, name, why)]
+
+        if self.ended:
+            if cmd == MAV_CMD_DO_FLIGHTTERMINATION and p[0] > 0.5:
+                return [_ack(cmd, MAV_RESULT_ACCEPTED, src)]  # what was asked is under way
+            return deny(f"COMMAND_LONG {cmd}: the run is ending (ended by the ground)")
 
         if cmd == MAV_CMD_DO_PAUSE_CONTINUE:
             if p[0] == 0:

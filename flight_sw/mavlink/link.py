@@ -226,7 +226,12 @@ class MavlinkLink:
         self.budget_ns = round(cfg["post_frame_budget_us"] * 1000)
         self.hold_max_s = float(cfg["hold_max_s"])
         self.text_level = int(cfg["statustext_level"])
-        self.replies: deque[Message] = deque()
+        # answers, each with the address it goes to: udpin, the ground station that asked (another one may have
+        # taken the stream over since); None, the peer's
+        self.replies: deque[tuple[Message, Any]] = deque()
+        self._stream_to: Any = None  # where the parameter list (PARAM_REQUEST_LIST) goes, as for an answer
+        self._dest: Any = None  # where the message _next_message just gave goes (None: the peer)
+        self._out_to: Any = None  # where the datagram being filled goes
         self.telemetry_q: deque[Message] = deque(maxlen=QUEUE)
         self.text_q: deque[tuple[int, str]] = deque()
         self.param_stream: deque[int] = deque()
@@ -372,33 +377,38 @@ class MavlinkLink:
                 self.stats["rx_bad"] += 1
                 self._record(MAV_RX, bytes(data))
                 continue
+            for junk in self.handler.bad_data:  # bad bytes beside good packets: logged (and counted) too
+                self.stats["rx_bad"] += 1
+                self._record(MAV_RX, junk)
+            reply_to = None
             if self.kind == "udpin":
                 # only a ground station takes the stream over: stray bytes to the port must not divert it
-                self.peer = addr
+                self.peer = reply_to = addr
             for m in msgs:
                 self.stats["rx_packets"] += 1
                 self._record(MAV_RX, bytes(m.get_msgbuf()))
                 src = (int(m.get_srcSystem()), int(m.get_srcComponent()))
                 for action in self.handler.handle(m):
-                    self._perform(action, k, src)
+                    self._perform(action, k, src, reply_to)
 
-    def _perform(self, a: Action, k: int, src: tuple[int, int] = (0, 0)) -> None:
+    def _perform(self, a: Action, k: int, src: tuple[int, int] = (0, 0), reply_to: Any = None) -> None:
         ex = self.ex
         frame = k + 1  # the first frame that sees it
         t_apply = frame * ex.period_ns
         if isinstance(a, Reply):
-            self.replies.append(a.message)
+            self.replies.append((a.message, reply_to))
         elif isinstance(a, StreamParams):
             self.param_stream = deque(a.indices)  # a new request restarts the list
+            self._stream_to = reply_to
         elif isinstance(a, SetParam):
-            self._set_param(a, frame, t_apply)
+            self._set_param(a, frame, t_apply, reply_to)
         elif isinstance(a, Note):
             ex.event(a.level, a.name, a.text, t_ns=t_apply, task="mavlink")
             if a.name in ("param_refused",):
                 self.stats["param_refusals"] += 1
         elif isinstance(a, TimesyncReply):
             now = self.sim_clock() if self.sim_clock is not None else self._now
-            self.replies.append(("TIMESYNC_REPLY", (now, a.ts1, *src)))  # addressed to the requester
+            self.replies.append((("TIMESYNC_REPLY", (now, a.ts1, *src)), reply_to))  # addressed to the requester
         elif isinstance(a, Hold):
             self.stats["commands"] += 1
             self.handler.held = True
@@ -425,6 +435,7 @@ class MavlinkLink:
             ex.event(EVENT_WARNING, "ground_abort", why, t_ns=t_apply, task="mavlink")
             ex.request_stop(why)
             self.handler.held = False
+            self.handler.ended = True
             self._aborted = True
         elif isinstance(a, Inject):
             self.stats["commands"] += 1
@@ -438,9 +449,11 @@ class MavlinkLink:
                 ex.event(EVENT_ERROR, "command_failed", f"fault command not sent: {exc}", t_ns=t_apply, task="mavlink")
             else:
                 self._uplink(frame, t_apply, {"action": "inject", "fault": a.fault})
-            self.replies.append(("COMMAND_ACK", (a.command, result, 0, 0, a.target[0], a.target[1])))
+            ack: Message = ("COMMAND_ACK", (a.command, result, 0, 0, a.target[0], a.target[1]))
+            self.handler.answered(ack)  # a re-sent copy (our ACK lost) is told the same, FAILED included
+            self.replies.append((ack, reply_to))
 
-    def _set_param(self, a: SetParam, frame: int, t_apply: int) -> None:
+    def _set_param(self, a: SetParam, frame: int, t_apply: int, reply_to: Any = None) -> None:
         ex = self.ex
         try:
             ch = self.params.set(a.name, a.value)
@@ -457,7 +470,7 @@ class MavlinkLink:
                 t_ns=t_apply,
                 task="mavlink",
             )
-        self.replies.append(param_value(self.params, a.name))
+        self.replies.append((param_value(self.params, a.name), reply_to))
 
     def _uplink(self, frame: int, t_ns: int, body: dict[str, Any]) -> None:
         self.tel.put(pack_json(REC_UPLINK, t_ns, {"frame": frame, **body}))
@@ -465,7 +478,9 @@ class MavlinkLink:
     # -- sending ---------------------------------------------------------------------------------------------
     def _next_message(self) -> Message | None:
         if self.replies:
-            return self.replies.popleft()
+            m, self._dest = self.replies.popleft()
+            return m
+        self._dest = None
         if self.telemetry_q:
             return self.telemetry_q.popleft()
         if self._chunks:
@@ -481,6 +496,7 @@ class MavlinkLink:
                 self._chunks.append(("STATUSTEXT", (sev, c, self._text_id, i)))
             return self._chunks.popleft()
         if self.param_stream:
+            self._dest = self._stream_to
             return param_value(self.params, self.params.names[self.param_stream.popleft()])
         return None
 
@@ -512,8 +528,11 @@ class MavlinkLink:
         # pymavlink advances seq only in MAVLink.send(), which the link does not use (one datagram a frame):
         # as send() does, after packing; a ground station counts a gap in seq as lost packets
         self.mav.seq = (self.mav.seq + 1) % 256
-        if len(self._out) + len(buf) > DATAGRAM:
+        dest = self._dest or self.peer
+        # an answer to another ground station than the stream's (udpin) goes in a datagram of its own
+        if len(self._out) + len(buf) > DATAGRAM or (dest is not self._out_to and dest != self._out_to):
             self._flush()
+        self._out_to = dest
         # MAVLink over UDP is a byte stream cut into datagrams: ground stations parse several packets in one
         self._out += buf
         self._out_packets.append(buf)
@@ -521,10 +540,9 @@ class MavlinkLink:
     def _flush(self) -> None:
         if not self._out_packets:
             return
-        assert self.peer is not None
         packets = self._out_packets
         try:
-            self.sock.sendto(self._out, self.peer)
+            self.sock.sendto(self._out, self._out_to)
         except OSError:
             self.stats["send_errors"] += 1  # buffer full, nobody listening (ICMP), ...: dropped, never waited for
         else:
@@ -564,7 +582,7 @@ class MavlinkLink:
                 break
             if now >= next_beat:
                 next_beat = now + 1.0
-                self.replies.append(beat)
+                self.replies.append((beat, None))
                 self.tel.flush()  # the logger hears from us: a hold is not a hung run
             self._send(time.perf_counter_ns() + 20_000_000, QUEUE)
             with contextlib.suppress(OSError, ValueError):
@@ -579,7 +597,7 @@ class MavlinkLink:
         self._now = t_ns
         state = MAV_STATE_FLIGHT_TERMINATION if self._aborted else MAV_STATE_POWEROFF
         self.telemetry_q.clear()  # stale now
-        self.replies.append(heartbeat(self.task.mav_type, state, CUSTOM_MODE_ENDED, armed=False))
+        self.replies.append((heartbeat(self.task.mav_type, state, CUSTOM_MODE_ENDED, armed=False), None))
         with contextlib.suppress(Exception):
             self._send(time.perf_counter_ns() + 100_000_000, 2 * QUEUE)
         self.ex.post_frame = None
