@@ -218,3 +218,147 @@ def test_singular_direct_start_is_not_blamed_on_rho_g(tmp_path: Path) -> None:
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert "use rho_g > 0" not in r.stderr and "rho_g = 0.05 does not avoid it" in r.stderr
     assert "|lambda| = 1e+09" in r.stderr
+
+
+def test_out_never_replaces_an_existing_file(tmp_path: Path) -> None:
+    import os
+
+    gains = tmp_path / "lateral_rho_0.05.json"
+    text = (REPO / "gains" / "lateral_rho_0.05.json").read_text()
+    gains.write_text(text)
+    notes = tmp_path / "notes.txt"
+    notes.write_text("my notes")
+    fifo = tmp_path / "pipe.json"
+    os.mkfifo(fifo)  # not a regular file: neither read (it would block) nor written
+    for target, words in ((gains, ["exists: a gains file", "label"]), (notes, ["not a gains file"]),
+                          (fifo, ["not a regular file"])):
+        r = fswemu("design", "lateral", "--rho-g", "0.05", "--out", str(target), timeout=30)
+        _refused(r, "--out", str(target), "would be overwritten", *words)
+    assert gains.read_text() == text and notes.read_text() == "my notes"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["lateral_rho_0.05.json", "notes.txt", "pipe.json"]
+
+
+def test_out_onto_a_gains_file_the_scenarios_fly_says_so(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import tools.design_lateral as dl
+
+    monkeypatch.setattr(dl, "NOTE_GAINS_DIR", tmp_path)  # stands in for gains/: the committed files stay untouched
+    (tmp_path / "lateral_rho_0.json").write_text((REPO / "gains" / "lateral_rho_0.json").read_text())
+    with pytest.raises(dl.DesignError, match="a gains file the scenarios fly"):
+        dl.check_output("--out", str(tmp_path / "lateral_rho_0.json"), [], replace=False)
+    assert dl.check_output("--out", str(tmp_path / "new.json"), [], replace=False) == tmp_path / "new.json"
+
+
+def test_out_that_cannot_be_written_leaves_no_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import errno
+    import os
+
+    import tools.design_lateral as dl
+
+    def full(_fd: int) -> None:
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(dl.os, "fsync", full)  # the disk fills as the gains file is written
+    out = tmp_path / "g.json"
+    assert dl.main_design_lateral(None, None, 0.05, None, False, False, None, str(out), None, False) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"fswemu design lateral: --out {out}: cannot write it: No space left on device"]
+    assert list(tmp_path.iterdir()) == []  # neither a truncated g.json nor the temporary file
+
+
+def test_a_search_that_stalls_is_not_passed_off_as_the_design(tmp_path: Path) -> None:
+    # rho_r = 1e15 makes the cost so stiff that BFGS stops at its start, the direct solution (J_g 32.8, where
+    # the design is J_g 5.2): said on stderr, "converged": false in the JSON, and no gains file written from it
+    r = fswemu("design", "lateral", "--rho-g", "1", "--rho-r", "1e15", "--json")
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert d["converged"] is False and d["cost_shortfall"] > 0.1
+    assert "search stopped short of the minimum" in r.stderr and "rho_r / max(rho_e, rho_g) = 1e+15" in r.stderr
+    out = tmp_path / "g.json"
+    r = fswemu("design", "lateral", "--rho-g", "1", "--rho-r", "1e15", "--out", str(out))
+    assert r.returncode == 2 and "not written" in r.stderr and not out.exists()
+    # the note's ten weightings, and weights scaled far up or down, all converge
+    assert all(row["converged"] for row in json.loads(fswemu("design", "lateral", "--sweep", "--json").stdout))
+    for args in (["--rho-g", "1e300"], ["--rho-e", "1e-300", "--rho-g", "1"], ["--rho-g", "1", "--rho-r", "1e10"]):
+        r = fswemu("design", "lateral", *args, "--json")
+        assert json.loads(r.stdout)["converged"] is True and "warning" not in r.stderr, args
+
+
+def _truth_log(
+    path: Path, states: np.ndarray, pilot_samples: int, h: float = 0.01, gains: dict[str, object] | None = None
+) -> None:
+    """A run log whose /plant/aircraft/truth is ``states`` (beta, p, r, phi), the pilot's input on for the first
+    ``pilot_samples`` samples; ``gains``: the gains file attached, as a run attaches the one it flies."""
+    from tools.runlog.writer import McapWriter
+
+    with path.open("wb") as stream, McapWriter(stream, profile="x-fswemu") as w:
+        if gains is not None:
+            w.add_attachment("lateral_law.gains.json", "application/json", json.dumps(gains).encode())
+        cid = w.add_channel("/plant/aircraft/truth", "json", 0, {})
+        for k, (beta, p, r, phi) in enumerate(states):
+            rec = {"t_ns": round(k * h * 1e9), "beta": beta, "p": p, "r": r, "phi": phi,
+                   "u_pilot": [0.5 if k < pilot_samples else 0.0, 0.0], "u": [0.0, 0.0]}
+            w.add_message(cid, rec["t_ns"], json.dumps(rec).encode())
+
+
+def _free_response(eigs: list[complex], n: int = 1500, h: float = 0.01) -> np.ndarray:
+    """x_k of a 4-state system with these (s-plane) eigenvalues, every mode excited."""
+    rng = np.random.default_rng(3)
+    V = rng.normal(size=(4, 4))
+    lam = np.zeros((4, 4))
+    for i, e in enumerate(eigs):
+        if e.imag > 0:
+            lam[i : i + 2, i : i + 2] = [[e.real, e.imag], [-e.imag, e.real]]
+        elif e.imag == 0:
+            lam[i, i] = e.real
+    from scipy.linalg import expm
+
+    phi = expm(V @ lam @ np.linalg.inv(V) * h)
+    x, out = np.ones(4) * 0.01, []
+    for _ in range(n):
+        out.append(x)
+        x = phi @ x
+    return np.array(out)
+
+
+def test_identify_refuses_a_run_without_pilot_input(tmp_path: Path) -> None:
+    f = tmp_path / "run.mcap"
+    _truth_log(f, np.zeros((1200, 4)), pilot_samples=0)  # a steady, noise-free flight: nothing moves
+    _refused(fswemu("design", "lateral", "--identify", str(f)), "run.mcap", "no pilot input")
+    # an input, then a response the fit finds no modes in: one line, not a traceback
+    _truth_log(f, np.zeros((1200, 4)), pilot_samples=1)
+    _refused(fswemu("design", "lateral", "--identify", str(f)), "run.mcap", "cannot be identified")
+
+
+def test_identify_says_when_a_mode_is_unstable(tmp_path: Path) -> None:
+    f = tmp_path / "run.mcap"
+    _truth_log(f, _free_response([complex(-1.5, 1.5), complex(-1.5, -1.5), -2.5, 0.05]), pilot_samples=1)
+    r = fswemu("design", "lateral", "--identify", str(f), "--json")
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert d["identified"]["spiral_eigenvalue"] == pytest.approx(0.05, rel=1e-3)
+    assert d["unstable_modes"] == ["spiral"]
+    text = fswemu("design", "lateral", "--identify", str(f)).stdout
+    assert "warning: spiral identified unstable" in text
+    _truth_log(f, _free_response([complex(-1.5, 1.5), complex(-1.5, -1.5), -2.5, -0.05]), pilot_samples=1)
+    d = json.loads(fswemu("design", "lateral", "--identify", str(f), "--json").stdout)
+    assert d["unstable_modes"] == [] and "unstable" not in fswemu("design", "lateral", "--identify", str(f)).stdout
+
+
+def test_identify_compares_with_the_design_the_run_flew(tmp_path: Path) -> None:
+    f = tmp_path / "run.mcap"
+    flown = [complex(-2.0, 2.0), complex(-2.0, -2.0), -4.0, -0.02]  # not the note's design
+    evs = [[e.real, e.imag] for e in flown]
+    _truth_log(f, _free_response(flown), pilot_samples=1, gains={"G": [[0.0] * 4] * 2, "design_eigenvalues": evs})
+    d = json.loads(fswemu("design", "lateral", "--identify", str(f), "--json").stdout)
+    assert d["design"] == pytest.approx(
+        {"dutch_roll_zeta": 2**-0.5, "dutch_roll_wn": 8**0.5, "roll_eigenvalue": -4.0, "spiral_eigenvalue": -0.02}
+    )
+    assert max(abs(v) for v in d["relative_error"].values()) < 1e-3 and "gains file" in d["design_source"]
+    # no gains file in the log (or one without design_eigenvalues): the note's design, exactly
+    _truth_log(f, _free_response(flown), pilot_samples=1)
+    d = json.loads(fswemu("design", "lateral", "--identify", str(f), "--json").stdout)
+    assert d["design"]["dutch_roll_zeta"] == 2**-0.5 and d["design"]["dutch_roll_wn"] == pytest.approx(1.5 * 2**0.5)
+    assert "the note's design" in d["design_source"]
+    assert d["relative_error"]["roll_eigenvalue"] == pytest.approx(0.6, rel=1e-3)  # -4 against -2.5

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -150,3 +153,71 @@ def test_docs_shaper_table_and_the_30_percent_sentence_are_the_codes() -> None:
     zv_ = design("zv", modes, 0.05)
     assert max(residual_vibration(zv_, 0.75 * w, z) for w, z in modes) > 0.30  # "only just"
     assert "not by ZV" not in doc and "met on paper by all three" in doc
+
+
+ROBOT = Path(__file__).resolve().parent.parent / "scenarios" / "robot.toml"
+
+
+def _fake_rows(stop_after: int | None = None) -> Callable[[tuple[Any, ...]], dict[str, Any]]:
+    """A stand-in for one row's in-process run (the table's bookkeeping is under test, not the physics)."""
+    calls: list[tuple[Any, ...]] = []
+
+    def run_case(args: tuple[Any, ...]) -> dict[str, Any]:
+        law, shaper, err = args[:3]
+        calls.append(args)
+        if stop_after is not None and len(calls) > stop_after:
+            raise RuntimeError("a row that raised")
+        v = 1e-3 if shaper != "none" else 1e-2
+        return {
+            "law": law, "shaper": shaper, "mode_error": err, "tracking_rms_m": 0.01, "tracking_max_m": 0.02,
+            "tracking_shaped_rms_m": 0.01, "peak_deflection_m": 0.03, "residual_vibration_m": v,
+            "residual_per_segment_m": [v], "segments_measured": 1, "settle_s": args[5],
+            "feedforward_saturations": 0, "sim_s": 1.0, "wall_s": 0.0, "_tip": [[0.0, 1.0], [0.1, 1.0]],
+        }
+
+    return run_case
+
+
+def test_robot_table_keeps_the_rows_of_a_table_stopped_early(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import json
+
+    import tools.robot_report as rr
+
+    monkeypatch.setattr(rr, "_run_case", _fake_rows(stop_after=3))
+    out = tmp_path / "table"
+    with pytest.raises(RuntimeError, match="a row that raised"):
+        rr.main_robot_table(str(ROBOT), str(out), [], 1, 1.8, False)
+    rows = [json.loads(line) for line in (out / rr.PARTIAL_JSONL).read_text().splitlines()]
+    assert [(r["law"], r["shaper"]) for r in rows] == [("pd", "none"), ("pd", "zv"), ("pd", "zvd")]
+    assert not (out / "summary.json").exists()
+
+
+def test_robot_table_notes_a_window_that_starts_before_the_shaped_commands_end(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import tools.robot_report as rr
+
+    monkeypatch.setattr(rr, "_run_case", _fake_rows())
+    out = tmp_path / "table"
+    assert rr.main_robot_table(str(ROBOT), str(out), [], 1, 0.5, False) == 0
+    err = capsys.readouterr().err
+    # ZVD and EI on two modes designed 20 % low end 1.56 s after the path (docs/robot.md)
+    assert "--settle 0.5 s is shorter than the longest shaped command (1.56 s" in err
+    assert sorted(p.name for p in out.iterdir()) == ["robot_table.txt", "summary.json", "tip_path.png"]
+    capsys.readouterr()
+    assert rr.main_robot_table(str(ROBOT), str(out), [], 1, 1.8, False) == 0  # its own table: replaced
+    assert "shorter than the longest shaped command" not in capsys.readouterr().err
+
+
+def test_robot_table_refuses_a_directory_holding_another_commands_summary(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    (tmp_path / "summary.json").write_text('{"campaign": "mc", "cases": 200}\n')
+    r = subprocess.run(
+        [sys.executable, "-m", "tools.cli", "robot-table", str(ROBOT), "--out", str(tmp_path),
+         "--set", "scenario.duration_s=0.1", "--workers", "1"],
+        cwd=Path(__file__).resolve().parent.parent, capture_output=True, text=True, timeout=300,
+    )
+    assert r.returncode == 2 and "holds another command's output (summary.json)" in r.stderr, r.stderr
+    assert (tmp_path / "summary.json").read_text() == '{"campaign": "mc", "cases": 200}\n'

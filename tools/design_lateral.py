@@ -9,11 +9,13 @@ Without MODEL.json: the note's example (sim_plant/aircraft/lateral_note.json).
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import math
 import os
 import sys
+import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -26,6 +28,7 @@ from flight_sw.apps.lateral.eigenspace import (
     Design,
     DesignError,
     EigenProblem,
+    cost,
     design_point,
     make_problem,
     sweep,
@@ -33,6 +36,7 @@ from flight_sw.apps.lateral.eigenspace import (
 
 TRUTH_TOPIC = "/plant/aircraft/truth"
 NOTE_MODEL = Path(__file__).resolve().parent.parent / "sim_plant" / "aircraft" / "lateral_note.json"
+NOTE_GAINS_DIR = Path(__file__).resolve().parent.parent / "gains"  # the scenarios' default gains_dir
 
 # The note's Table 1 (rho_e, rho_g, J_e, J_g) and its three printed gain matrices.
 TABLE1 = (
@@ -54,7 +58,14 @@ PAPER_GAINS = {
 }
 SAMPLED_RATES = (25.0, 50.0, 100.0, 200.0, 500.0)
 SAMPLED_DELAY_S = 675e-6  # the command's delivery after the sample, as on the bus
-DESIGN_VALUES = {"dutch_roll_zeta": 0.707, "dutch_roll_wn": 2.12, "roll_eigenvalue": -2.5, "spiral_eigenvalue": -0.005}
+# The note's desired eigenvalues -0.005, -2.5, -1.5 +/- 1.5j, exactly: zeta = 1/sqrt(2), omega_n = 1.5 sqrt(2) (rounded
+# to 0.707 and 2.12, the relative errors came out 0.06 points high on omega_n)
+DESIGN_VALUES = {
+    "dutch_roll_zeta": math.sqrt(0.5),
+    "dutch_roll_wn": 1.5 * math.sqrt(2.0),
+    "roll_eigenvalue": -2.5,
+    "spiral_eigenvalue": -0.005,
+}
 
 
 def _num(x: Any, where: str) -> complex:
@@ -110,7 +121,59 @@ def load_model(path: Path | None) -> tuple[EigenProblem, dict[str, Any], Path]:
     return prob, raw, p
 
 
-def design_json(d: Design) -> dict[str, Any]:
+# A design whose cost a Newton step would still lower by more than this (relative) is not the minimum. Converged
+# designs of the note's example sit at 1e-17 and below; BFGS stalled by an ill-conditioned cost (rho_r/rho_e of
+# 1e11 and more) leaves 0.07 to 1.
+SHORTFALL_TOL = 1e-6
+
+
+def search_shortfall(prob: EigenProblem, d: Design) -> float:
+    """How much of the composite cost J is still there to gain at the design, relative: the Newton decrement
+    g^T H^-1 g / 2J over the Hessian's positive directions (H by central differences of the analytic gradient).
+
+    The optimiser's own verdict is not exposed by ``design_point``, and its gradient test cannot tell the two
+    cases apart: a converged design on a stiff cost has a large gradient along the stiff (reference) directions,
+    where the cost is already at its floor, while a stalled one still has far to go along the soft ones.
+    """
+    if d.rho_g == 0 or d.method == "direct":
+        return 0.0  # the closed-form least-squares solution
+    # Scaling every weight by one factor changes nothing but the cost's size: evaluate it at order 1, so that
+    # weights of 1e300 do not overflow it.
+    k = max(d.rho_e, d.rho_g)
+    rho = (d.rho_e / k, d.rho_g / k, d.rho_r / k)
+    w = d.W.flatten(order="F")
+    J, g = cost(prob, w, *rho)
+    if not (J > 0 and math.isfinite(J)):
+        return 0.0 if J == 0 else math.inf
+    n = len(w)
+    H = np.zeros((n, n))
+    for i in range(n):
+        step = np.zeros(n)
+        step[i] = 1e-6 * max(1.0, abs(float(w[i])))
+        H[:, i] = (cost(prob, w + step, *rho)[1] - cost(prob, w - step, *rho)[1]) / (2.0 * step[i])
+    lam, U = np.linalg.eigh(0.5 * (H + H.T))
+    gq = U.T @ g
+    pos = lam > 0
+    dec = float(0.5 * np.sum(gq[pos] ** 2 / lam[pos]) / J)
+    return dec if math.isfinite(dec) else math.inf
+
+
+def _shortfall_text(d: Design, shortfall: float) -> str:
+    ratio = d.rho_r / max(d.rho_e, d.rho_g)
+    why = (
+        f" (rho_r / max(rho_e, rho_g) = {ratio:.3g} makes the cost too stiff for the search: bring --rho-r nearer "
+        "100 * max(rho_e, rho_g))"
+        if ratio > 1e9
+        else ""
+    )
+    return (
+        f"the search stopped short of the minimum for rho_e {d.rho_e:g}, rho_g {d.rho_g:g}, rho_r {d.rho_r:g}: "
+        f"a Newton step would still lower the cost by {100 * shortfall:.3g} % of it{why}; J_e, J_g and G are not "
+        "that design's"
+    )
+
+
+def design_json(d: Design, shortfall: float = 0.0) -> dict[str, Any]:
     return {
         "G": d.G.tolist(),
         "J_e": d.J_e,
@@ -122,6 +185,8 @@ def design_json(d: Design) -> dict[str, Any]:
         "rms_gain": d.rms_gain,
         "method": d.method,
         "assigned_eigenvalues": d.assigned,
+        "converged": shortfall <= SHORTFALL_TOL,
+        "cost_shortfall": shortfall if math.isfinite(shortfall) else None,  # JSON has no Infinity
     }
 
 
@@ -245,7 +310,14 @@ def identify_run(mcap: Path) -> dict[str, Any]:
     if len(recs) < 50:
         raise DesignError(f"{mcap}: {TRUTH_TOPIC} has {len(recs)} samples; a lateral run is needed")
     try:
-        last_input = max((r["t_ns"] for r in recs if any(abs(v) > 0 for v in r["u_pilot"])), default=0)
+        last_input = max((r["t_ns"] for r in recs if any(abs(v) > 0 for v in r["u_pilot"])), default=None)
+        if last_input is None:
+            # Without an input the "free response" is the sensor noise fed back (or nothing at all): the fit
+            # would print modes that are not the aircraft's.
+            raise DesignError(
+                f"{mcap}: no pilot input in the run: nothing excited the modes (fly [[aircraft.pilot]] doublets "
+                "and a roll pulse, as scenarios/lateral.toml does)"
+            )
         free = [r for r in recs if r["t_ns"] > last_input]
         if len(free) < 100:
             raise DesignError(
@@ -260,7 +332,11 @@ def identify_run(mcap: Path) -> dict[str, Any]:
         raise DesignError(
             f"{mcap}: {TRUTH_TOPIC} is not the aircraft's truth record ({type(exc).__name__}: {exc})"
         ) from None
-    modes = identify_modes(t, x, u)
+    try:
+        with np.errstate(all="ignore"):  # a degenerate response's log(0) is reported below, not warned about
+            modes = identify_modes(t, x, u)
+    except (ValueError, np.linalg.LinAlgError) as exc:  # e.g. a response the fit finds no dutch roll pair in
+        raise DesignError(f"{mcap}: the modes cannot be identified from the free response: {exc}") from None
     roll = -1.0 / modes.roll_time_constant_s
     spiral = -1.0 / modes.spiral_time_constant_s
     ident = {
@@ -271,18 +347,52 @@ def identify_run(mcap: Path) -> dict[str, Any]:
         "roll_time_constant_s": modes.roll_time_constant_s,
         "spiral_time_constant_s": modes.spiral_time_constant_s,
     }
+    design, design_source = _flown_design(mcap)
     # of the magnitude: + is a faster (roll, spiral) or better damped mode, whatever the eigenvalue's sign
-    err = {k: (abs(ident[k]) - abs(v)) / abs(v) for k, v in DESIGN_VALUES.items()}
+    err = {k: (abs(ident[k]) - abs(v)) / abs(v) for k, v in design.items()}
+    # The errors are of magnitudes: an unstable mode would read as a "faster" one; say so instead.
+    unstable = [
+        name
+        for name, bad in (
+            ("dutch_roll", modes.dutch_roll_zeta < 0),
+            ("roll", roll >= 0),
+            ("spiral", spiral >= 0),
+        )
+        if bad
+    ]
     return {
         "run": str(mcap),
         "samples": len(free),
         "from_t_s": float(t[0]),
         "participation_pct": modes.participation_pct,
         "identified": ident,
-        "design": DESIGN_VALUES,
+        "design": design,
+        "design_source": design_source,
         "relative_error": err,
+        "unstable_modes": unstable,
         "eigenvalues": [[e.real, e.imag] for e in _sorted(modes.eigenvalues)],
     }
+
+
+def _flown_design(mcap: Path) -> tuple[dict[str, float], str]:
+    """The design values to compare with: those of the gains file the run flew (attached to its log as it
+    started), else the note's. A run that flew its own design would otherwise be judged against the note's."""
+    from tools.runlog.reader import read_early_attachment
+
+    try:
+        raw = read_early_attachment(mcap, "lateral_law.gains.json")
+        evs = json.loads(raw)["design_eigenvalues"] if raw is not None else None
+        modes = classify(np.array([complex(float(a), float(b)) for a, b in evs])) if evs else None
+    except (OSError, ValueError, KeyError, TypeError):
+        modes = None  # an older log, a gains file without design eigenvalues (e.g. the note's printed G)
+    if modes is None:
+        return dict(DESIGN_VALUES), "the note's design (the run's gains file gives no design_eigenvalues)"
+    return {
+        "dutch_roll_zeta": modes.dutch_roll_zeta,
+        "dutch_roll_wn": modes.dutch_roll_wn,
+        "roll_eigenvalue": -1.0 / modes.roll_time_constant_s,
+        "spiral_eigenvalue": -1.0 / modes.spiral_time_constant_s,
+    }, "design_eigenvalues of the gains file the run started with (attachment lateral_law.gains.json)"
 
 
 # What ``direct`` says when the weighted elements do not fix W; its advice (rho_g > 0) cannot help, since the
@@ -328,14 +438,38 @@ def _same_file(a: Path, b: Path) -> bool:
         return False
 
 
-def check_output(flag: str, value: str, inputs: Sequence[tuple[str, Path]]) -> Path:
-    """An output path that can be written, and is none of the inputs: checked before any design is computed."""
+def _existing_file_text(p: Path) -> str:
+    """What an existing --out target is, for the refusal: a gains file (and whether a scenario flies it) or not."""
+    if not p.is_file():  # a device (/dev/full would read forever), a FIFO, a dangling link
+        return "exists and is not a regular file"
+    try:
+        with p.open("rb") as f:
+            doc = json.loads(f.read(1 << 20))  # a gains file is under 2 kB; no need to read a big file through
+    except (OSError, UnicodeDecodeError, ValueError):
+        doc = None
+    if not (isinstance(doc, dict) and "G" in doc):
+        return "exists and is not a gains file"
+    flown = " the scenarios fly (lateral_law.design)" if _same_file(p.parent, NOTE_GAINS_DIR) else ""
+    return f"exists: a gains file{flown}, label {doc.get('label')!r}"
+
+
+def check_output(flag: str, value: str, inputs: Sequence[tuple[str, Path]], *, replace: bool = True) -> Path:
+    """An output path that can be written, and is none of the inputs: checked before any design is computed.
+
+    ``replace`` False (--out): an existing file is refused too. A gains file is what a scenario flies, and the
+    designer who replaces one by mistake cannot tell from the new file what the old one held.
+    """
     p = Path(value)
     if p.is_dir():
         raise DesignError(f"{flag} {value}: is a directory (give a file name)")
     for what, src in inputs:
         if _same_file(p, src):
             raise DesignError(f"{flag} {value}: is the {what} {src}: it would be overwritten; choose another file")
+    if not replace and (p.exists() or p.is_symlink()):
+        raise DesignError(
+            f"{flag} {value}: {_existing_file_text(p)}; it would be overwritten (remove it first, or choose "
+            "another name)"
+        )
     anc = p.absolute().parent
     while not anc.exists() and anc != anc.parent:
         anc = anc.parent
@@ -344,6 +478,37 @@ def check_output(flag: str, value: str, inputs: Sequence[tuple[str, Path]]) -> P
     if not os.access(anc, os.W_OK | os.X_OK):
         raise DesignError(f"{flag} {value}: cannot write under {anc} (permission denied)")
     return p
+
+
+def write_new_file(path: Path, text: str, flag: str) -> None:
+    """Write ``path``, which must not exist, whole or not at all.
+
+    Written beside it and linked into place: a write that fails (disk full, a read-only mount) leaves no
+    truncated gains file, and a file that appeared since the check is not replaced.
+    """
+    tmp: Path | None = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        tmp = Path(name)
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp's 0600 would hide the gains file from other users
+        try:
+            os.link(tmp, path)
+        except OSError as exc:
+            if exc.errno not in (errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP) or path.exists():
+                raise
+            os.replace(tmp, path)  # a file system without hard links (FAT, some network mounts)
+    except FileExistsError:
+        raise DesignError(f"{flag} {path}: appeared while the design ran; not overwritten") from None
+    except OSError as exc:
+        raise DesignError(f"{flag} {path}: cannot write it: {exc.strerror or exc}") from None
+    finally:
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)
 
 
 def _check_plot(value: str, inputs: Sequence[tuple[str, Path]]) -> Path:
@@ -413,7 +578,7 @@ def main_design_lateral(
             return 0
         model_file = Path(model) if model else NOTE_MODEL
         inputs = [("model file", model_file)]
-        out_path = check_output("--out", out, inputs) if out else None
+        out_path = check_output("--out", out, inputs, replace=False) if out else None
         plot_path = _check_plot(plot, inputs) if plot else None
         prob, _raw, model_path = load_model(Path(model) if model else None)
         note = model_path.resolve() == NOTE_MODEL
@@ -428,8 +593,9 @@ def main_design_lateral(
                 sw = sweep(prob)
                 designs = sw.designs
                 chosen = sw.designs[0]
+                short = [search_shortfall(prob, d) for d in sw.designs]
                 if as_json:
-                    doc["designs"] = [design_json(d) for d in sw.designs]
+                    doc["designs"] = [design_json(d, f) for d, f in zip(sw.designs, short, strict=True)]
                 else:
                     print(table1_text(sw.designs, note=note))
                     for line in sw.report:
@@ -440,13 +606,17 @@ def main_design_lateral(
                 re_ = 1.0 if rho_e is None else rho_e
                 rg = 0.0 if rho_g is None else rho_g
                 chosen = design_point(prob, re_, rg, rho_r)
+                short = [search_shortfall(prob, chosen)]
                 if as_json:
-                    doc["design"] = design_json(chosen)
+                    doc["design"] = design_json(chosen, short[0])
                 else:
                     _print_design(chosen)
                 designs = sweep(prob).designs if plot_path else (chosen,)
         except DesignError as exc:
             raise DesignError(_design_error_text(exc, prob, rho_g, do_sweep)) from None
+        for d, f in zip(designs if do_sweep else (chosen,), short, strict=True):
+            if f > SHORTFALL_TOL:  # on stderr: --json's document stays one document, with "converged": false
+                print(f"fswemu design lateral: warning: {_shortfall_text(d, f)}", file=sys.stderr)
         if plot_path:
             plot_fig1(designs, plot_path, note=note)
         if sampled:
@@ -478,9 +648,10 @@ def main_design_lateral(
                 print(json.dumps(doc["designs"] if do_sweep else doc["design"], indent=2))
             else:
                 print(json.dumps(doc, indent=2))
+        if out_path and short[0] > SHORTFALL_TOL:
+            raise DesignError(f"--out {out_path}: not written: {_shortfall_text(chosen, short[0])}")
         if out_path:
-            out_path.parent.mkdir(parents=True, exist_ok=True)
-            out_path.write_text(json.dumps(gains_file(chosen, model_path, prob), indent=2) + "\n")
+            write_new_file(out_path, json.dumps(gains_file(chosen, model_path, prob), indent=2) + "\n", "--out")
             if not as_json:
                 print(f"wrote {out_path}")
         return 0
@@ -490,26 +661,32 @@ def main_design_lateral(
 
 
 def _print_identified(identify: str, res: dict[str, Any]) -> None:
-    i, e = res["identified"], res["relative_error"]
+    i, e, d = res["identified"], res["relative_error"], res["design"]
     print(
         f"{identify}: closed-loop modes identified from {res['samples']} truth samples "
         f"after t = {res['from_t_s']:.2f} s"
     )
     print(
         f"  dutch roll: zeta {i['dutch_roll_zeta']:.4f} "
-        f"(design 0.707, {100 * e['dutch_roll_zeta']:+.2f} %), "
-        f"omega_n {i['dutch_roll_wn']:.4f} rad/s (design 2.12, {100 * e['dutch_roll_wn']:+.2f} %)"
+        f"(design {d['dutch_roll_zeta']:.5g}, {100 * e['dutch_roll_zeta']:+.2f} %), "
+        f"omega_n {i['dutch_roll_wn']:.4f} rad/s (design {d['dutch_roll_wn']:.5g}, {100 * e['dutch_roll_wn']:+.2f} %)"
     )
     print(
         f"  roll: {i['roll_eigenvalue']:.4f} 1/s, time constant {i['roll_time_constant_s']:.3f} s "
-        f"(design -2.5, {100 * e['roll_eigenvalue']:+.2f} %)"
+        f"(design {d['roll_eigenvalue']:.5g}, {100 * e['roll_eigenvalue']:+.2f} %)"
     )
     print(
         f"  spiral: {i['spiral_eigenvalue']:.5f} 1/s, time constant {i['spiral_time_constant_s']:.1f} s "
-        f"(design -0.005, {100 * e['spiral_eigenvalue']:+.2f} %)"
+        f"(design {d['spiral_eigenvalue']:.5g}, {100 * e['spiral_eigenvalue']:+.2f} %)"
     )
+    print(f"  design values: {res['design_source']}")
     part = res["participation_pct"] or {}
     print("  share of the free response: " + ", ".join(f"{k} {v:.1f} %" for k, v in part.items()))
+    if res["unstable_modes"]:
+        print(
+            f"  warning: {', '.join(res['unstable_modes'])} identified unstable (eigenvalue in the right half-plane): "
+            "its % is of the magnitude and does not mean faster; the closed loop, or the fit, is not the design's"
+        )
     weak = [k for k, v in part.items() if v < 1.0]
     if weak:
         print(

@@ -212,8 +212,34 @@ def _plot(path: PeriodicPath, rows: Sequence[dict[str, Any]], out: Path) -> None
     plt.close(fig)
 
 
+PARTIAL_JSONL = "robot_table.partial.jsonl"  # the rows flown so far, one JSON object a line, in finishing order
+
+
+def _foreign_summary(path: Path) -> str | None:
+    """What another command's summary.json in --out is (an mc campaign's, a budget's...); None: none, or a table's."""
+    if not path.exists():
+        return None
+    try:
+        d = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        return "a summary.json that is not a robot table's"
+    if isinstance(d, dict) and "robot_table" in d:
+        return None  # an earlier table: this one replaces it
+    return "another command's output"
+
+
 # The keys each row of the table sets itself (_run_case): a --set of one would be overridden, not applied.
 TABLE_KEYS = ("robot.law", "robot.shaper", "robot.mode_error")
+
+
+def _longest_shaped_command(resolved: dict[str, Any]) -> tuple[float, str]:
+    """How long after the path the longest shaped command of the table's rows ends, and which row it is."""
+    c = robot_config(resolved)
+    modes = pairs(c["modes"], "modes")
+    return max(
+        (shaper_for(shaper, modes, err, c["ei_v_tol"]).duration, f"{shaper} {err * 100:+.0f} %")
+        for _law, shaper, err in CASES
+    )
 
 
 def _preflight(resolved: dict[str, Any]) -> None:
@@ -249,6 +275,11 @@ def main_robot_table(
             f"--out {out_dir}: holds a fswemu run (run.mcap): its summary.json would be overwritten; "
             "choose another directory"
         )
+    other = _foreign_summary(out / "summary.json")
+    if other:
+        return refuse(
+            f"--out {out_dir}: holds {other} (summary.json): it would be overwritten; choose another directory"
+        )
     sc = load_scenario(scenario, list(sets))  # fail early, naming the file, on a bad scenario
     if "robot" not in sc.resolved.get("plant", {}).get("models", []):
         return refuse(f"{scenario}: the scenario has no robot plant model")
@@ -259,6 +290,15 @@ def main_robot_table(
             f"0 <= S < dwell_s ({dwell:g} s)"
         )
     path = robot_path(sc.resolved)
+    longest = _longest_shaped_command(sc.resolved)
+    if settle_s < longest[0]:
+        # Not refused (a short window is a legitimate look), but the shaped rows are then measured while their
+        # command still moves, against an unshaped row at rest: their ratio would flatter no one and mean little.
+        print(
+            f"fswemu robot-table: note: --settle {settle_s:g} s is shorter than the longest shaped command "
+            f"({longest[0]:.2f} s, {longest[1]}): those rows' residual vibration includes the end of their motion",
+            file=sys.stderr,
+        )
     _preflight(sc.resolved)  # the flight software and the plant as each row builds them: errors now, not per row
     out.mkdir(parents=True, exist_ok=True)
     jobs = [(law, shaper, err, scenario, tuple(sets), settle_s) for law, shaper, err in CASES]
@@ -270,21 +310,36 @@ def main_robot_table(
         file=sys.stderr,
     )
     it: Iterator[dict[str, Any]]
-    if workers == 1:
-        it = map(_run_case, jobs)
-    else:
-        pool = ProcessPoolExecutor(workers)
-        it = pool.map(_run_case, jobs)
-    for i, r in enumerate(it, 1):
-        rows.append(r)
+    pool: ProcessPoolExecutor | None = None
+    partial = out / PARTIAL_JSONL
+    try:
+        if workers == 1:
+            it = map(_run_case, jobs)
+        else:
+            pool = ProcessPoolExecutor(workers)
+            it = pool.map(_run_case, jobs)
+        # Each row on disk as it comes in: a table stopped after 15 of 16 runs (Ctrl-C, a row that raised)
+        # keeps the 15 minutes of flying it did.
+        with partial.open("w") as fh:
+            for i, r in enumerate(it, 1):
+                rows.append(r)
+                fh.write(json.dumps({k: v for k, v in r.items() if not k.startswith("_")}) + "\n")
+                fh.flush()
+                print(
+                    f"  [{i}/{len(jobs)}] {r['law']:5s} {r['shaper']:4s} {r['mode_error']:+.1f}: residual "
+                    f"{_mm(r['residual_vibration_m'], 1e6, '.1f')} um, tracking RMS {_mm(r['tracking_rms_m'])} mm "
+                    f"({r['wall_s']} s)",
+                    file=sys.stderr,
+                )
+    except BaseException:
         print(
-            f"  [{i}/{len(jobs)}] {r['law']:5s} {r['shaper']:4s} {r['mode_error']:+.1f}: residual "
-            f"{_mm(r['residual_vibration_m'], 1e6, '.1f')} um, tracking RMS {_mm(r['tracking_rms_m'])} mm "
-            f"({r['wall_s']} s)",
+            f"fswemu robot-table: stopped after {len(rows)} of {len(jobs)} runs; their rows are in {partial}",
             file=sys.stderr,
         )
-    if workers > 1:
-        pool.shutdown()
+        raise
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
     base = {r["law"]: r["residual_vibration_m"] for r in rows if r["shaper"] == "none"}
     for r in rows:
         b, v = base.get(r["law"]), r["residual_vibration_m"]
@@ -310,6 +365,7 @@ def main_robot_table(
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     (out / "robot_table.txt").write_text(text + "\n")
+    partial.unlink()  # its rows are in summary.json now
     if as_json:
         print(json.dumps(summary, indent=2))
     else:
