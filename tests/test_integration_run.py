@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -178,6 +179,30 @@ def test_sigterm_of_the_runner_closes_the_log_and_writes_the_summary(tmp_path: P
     assert s["status"] == "failed" and s["error"] == "terminated by SIGTERM" and 0 < s["sim_time_s"] < 3600
     assert read_summary(out / "run.mcap").complete
     assert not any(alive(p) for p in run["pids"].values() if p)
+
+
+def test_signals_while_the_run_closes_its_log_do_not_cut_it_short(tmp_path: Path) -> None:
+    # an impatient Ctrl-C after the first signal raised in the middle of closing the log: no summary.json, a log
+    # without its footer
+    out = tmp_path / "again"
+    proc = start_fswemu("run", str(LATERAL), "--out", str(out), "--duration", "3600", "-q")
+    try:
+        wait_for(lambda: (out / "run.json").exists() and load_json(out / "run.json"), 20, "run.json")
+        wait_for(lambda: (out / "run.mcap").stat().st_size > 200_000, 30, "the run to make progress")
+        os.kill(proc.pid, signal.SIGTERM)
+        deadline = time.monotonic() + 30
+        # Ctrl-C, again and again, while it closes (the first may even be taken before the SIGTERM: both stop it)
+        while proc.poll() is None and time.monotonic() < deadline:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(proc.pid, signal.SIGINT)
+            time.sleep(0.01)
+        _out, err = proc.communicate(timeout=30)
+    finally:
+        stop(proc)
+    stopped_by = {128 + signal.SIGTERM: "terminated by SIGTERM", 128 + signal.SIGINT: "interrupted (Ctrl-C)"}
+    assert proc.returncode in stopped_by and "Traceback" not in err, err
+    assert load_json(out / "summary.json")["error"] == stopped_by[proc.returncode]
+    assert read_summary(out / "run.mcap").complete
 
 
 @pytest.mark.parametrize(

@@ -6,6 +6,7 @@ import argparse
 import errno
 import math
 import os
+import signal
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -34,7 +35,7 @@ reference_elements ([row, column] pairs; default: the entries equal to 1) and Qg
 examples:
   fswemu design lateral --sweep                   Table 1 next to the note's
   fswemu design lateral --sweep --json --plot fig1.png
-  fswemu design lateral --rho-g 0.05 --out gains/lateral_rho_0.05.json
+  fswemu design lateral --rho-g 0.05 --out gains/my_design.json
   fswemu design lateral --rho-g 0.05 --sampled    the sampled loop at 25..500 Hz
   fswemu design lateral --identify runs/lat/run.mcap
 """
@@ -87,7 +88,7 @@ def _weight(text: str) -> float:
 def _cmd_run(a: argparse.Namespace) -> int:
     from tools.run import RunOptions, run
 
-    return run(
+    rc = run(
         RunOptions(
             scenario=Path(a.scenario),
             out=Path(a.out),
@@ -100,6 +101,10 @@ def _cmd_run(a: argparse.Namespace) -> int:
             pin=None if a.pin == "auto" else a.pin == "on",
         )
     )
+    # The run is over (its log closed, its exit status decided by the first signal): a Ctrl-C pressed again now
+    # has nothing left to stop, and would only turn that status into a death by SIGINT while Python exits
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return rc
 
 
 def _cmd_hub(a: argparse.Namespace) -> int:
@@ -383,7 +388,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="draw Fig. 1 (J_g against J_e over the sweep); the extension is the format (.png, .pdf, .svg, ...)",
     )
     dl.add_argument(
-        "--out", metavar="GAINS", help="write the gains file the lateral_law task reads (never over an input file)"
+        "--out",
+        type=_path,
+        metavar="GAINS",
+        help="write a new gains file for the lateral_law task (never over an existing file)",
     )
     dl.add_argument(
         "--sampled",

@@ -94,21 +94,35 @@ def _stop_on_signals() -> Iterator[None]:
     """While a campaign flies, SIGTERM and SIGHUP raise :class:`Stopped` in the main thread."""
 
     fired: list[int] = []
+    campaign_pid = os.getpid()
 
     def stop(signum: int, _frame: Any) -> None:
+        if os.getpid() != campaign_pid:
+            # a local worker forked a moment ago, before its initializer: the parent ending it must not make it
+            # print a traceback of this handler; it dies as the signal would have it
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+            return
         if not fired:  # once: a second signal must not interrupt the workers' shutdown
             fired.append(signum)
             raise Stopped(signum)
+
+    def interrupt(signum: int, frame: Any) -> None:
+        if os.getpid() != campaign_pid:
+            return  # the same fresh worker, and Ctrl-C to the whole group: the parent ends it
+        signal.default_int_handler(signum, frame)
 
     old: dict[signal.Signals, Any] = {}
     if threading.current_thread() is threading.main_thread():
         for s in (signal.SIGTERM, signal.SIGHUP):
             old[s] = signal.signal(s, stop)
+        old[signal.SIGINT] = signal.signal(signal.SIGINT, interrupt)
     try:
         yield
     finally:
         for s, h in old.items():
-            signal.signal(s, h)
+            if h is not None:  # None: a handler Python did not install, left as it is
+                signal.signal(s, h)
 
 
 # -- the campaign definition ------------------------------------------------------------------------
@@ -530,7 +544,10 @@ class Workers:
                 f.cancel()
             for p in procs:
                 p.terminate()
-            pool.shutdown(wait=True, cancel_futures=True)
+            # stopped while the pool's first submit was starting its manager thread ("cannot join thread before
+            # it is started"): nothing to join, and the workers are ended above
+            with contextlib.suppress(RuntimeError):
+                pool.shutdown(wait=True, cancel_futures=True)
             for p in procs:
                 p.join(5)
 

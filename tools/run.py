@@ -317,14 +317,27 @@ class Runner:
         summary: dict[str, Any] = {}
         stop_signal: list[int] = []
 
+        # The first signal stops the run; every later one (an impatient second Ctrl-C, a `timeout` that signals
+        # again, SIGINT and SIGTERM arriving together) is ignored: raised while the log is being closed it would
+        # leave it cut short and no summary.json. Closing takes seconds at most (the children's grace).
+        closing: list[bool] = []
+
         def _terminate(signum: int, _frame: Any) -> None:
-            # `timeout`, a CI cancel, systemd: stop as on Ctrl-C, closing the log and writing summary.json;
-            # a second signal must not cut that short
-            signal.signal(signum, signal.SIG_IGN)
+            # `timeout`, a CI cancel, systemd: stop as on Ctrl-C, closing the log and writing summary.json
+            if closing:
+                return
+            closing.append(True)
             stop_signal.append(signum)
             raise _Terminated(signal.Signals(signum).name)
 
+        def _interrupt(_signum: int, _frame: Any) -> None:
+            if closing:
+                return
+            closing.append(True)
+            raise KeyboardInterrupt
+
         previous = {sig: signal.signal(sig, _terminate) for sig in (signal.SIGTERM, signal.SIGHUP)}
+        previous[signal.SIGINT] = signal.signal(signal.SIGINT, _interrupt)
         try:
             if opts.channel is None:
                 r_fd, w_fd = os.pipe()
@@ -380,6 +393,7 @@ class Runner:
             self._spawn("plant", [sys.executable, "-m", "sim_plant", *common], chain_cpus)
             self._write_run_json(channel, started_utc)
             failure = self._pump(sel, monitor, tele_listener, logger)
+            closing.append(True)
         except KeyboardInterrupt:
             failure = "interrupted (Ctrl-C)"
             interrupted = True
@@ -387,8 +401,10 @@ class Runner:
             failure = f"terminated by {exc}"
             interrupted = True
         except RunError as exc:
+            closing.append(True)
             failure = str(exc)
         finally:
+            closing.append(True)  # whatever ended the run: the log is closed whole from here
             self._stop_children(grace=CHILD_GRACE_S)
             if monitor is not None:
                 self._drain_monitor(monitor, logger)
@@ -408,24 +424,27 @@ class Runner:
                 rundir.rmdir()
             self._app_reports(summary, mcap_path)
             (opts.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        try:  # still ignoring later signals: the last lines are said whole, and the exit status is the first's
+            if self.progress:
+                # the last progress update may be up to 0.5 s old: end the line on the run's real figures
+                sys.stderr.write(f"\r{_done_line(summary, mcap_path)}\n" if not failure else "\n")
+            if failure:
+                print(f"fswemu run: FAILED: {failure}", file=sys.stderr)
+                print(
+                    f"fswemu run: the log so far is in {mcap_path} (closed properly; 'fswemu info' reads it)",
+                    file=sys.stderr,
+                )
+                return 128 + stop_signal[0] if stop_signal else 130 if interrupted else 1
+            for w in summary["warnings"]:
+                print(f"fswemu run: warning: {w}", file=sys.stderr)
+            if summary.get("stopped_by_ground"):
+                # not a failure, but not the scenario's end either: say so even without a terminal
+                print(f"fswemu run: {summary.get('end')}; the log is complete: {mcap_path}", file=sys.stderr)
+            return 0
+        finally:
             for sig, handler in previous.items():
-                signal.signal(sig, handler)
-        if self.progress:
-            # the last progress update may be up to 0.5 s old: end the line on the run's real figures
-            sys.stderr.write(f"\r{_done_line(summary, mcap_path)}\n" if not failure else "\n")
-        if failure:
-            print(f"fswemu run: FAILED: {failure}", file=sys.stderr)
-            print(
-                f"fswemu run: the log so far is in {mcap_path} (closed properly; 'fswemu info' reads it)",
-                file=sys.stderr,
-            )
-            return 128 + stop_signal[0] if stop_signal else 130 if interrupted else 1
-        for w in summary["warnings"]:
-            print(f"fswemu run: warning: {w}", file=sys.stderr)
-        if summary.get("stopped_by_ground"):
-            # not a failure, but not the scenario's end either: say so even without a terminal
-            print(f"fswemu run: {summary.get('end')}; the log is complete: {mcap_path}", file=sys.stderr)
-        return 0
+                if handler is not None:  # None: a handler Python did not install, left as it is
+                    signal.signal(sig, handler)
 
     def _app_reports(self, summary: dict[str, Any], mcap_path: Path) -> None:
         """Figures computed from the closed log (summary.json only; ``fswemu info`` recomputes them)."""
