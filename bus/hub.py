@@ -324,6 +324,12 @@ class Hub:
             if node_id is None:
                 known = ", ".join(sorted(names))
                 return {"op": "inject", "ok": False, "error": f"bus_off: no node {fault.params['node']!r} ({known})"}
+        if fault.at_ns is not None and any(
+            a.fault == fault and a.key == key and a.node_id == node_id for a in self.faults.faults
+        ):
+            # a retried request (its answer lost) would act twice: a burst at double rate, frames held twice
+            why = f"{fault.describe()} is already armed: an identical fault is not armed twice"
+            return {"op": "inject", "ok": False, "error": why}
         if hs is not None:  # the run's own catalogue's SYNC and FRAME_DONE (another DBC may move them)
             self.faults.handshake = frozenset(hs)
         # armed before the start (a scenario's faults): "at once" is the run's time 0, not the last run's end

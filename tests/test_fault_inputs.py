@@ -261,3 +261,10 @@ def test_fswemu_inject_hits_the_run_s_own_can_ids(tmp_path: Path) -> None:
     texts = [json.loads(d)["message"] for _t, _n, d in iter_topic_data(out / "run.mcap", ["/run/events"])]
     over = [t for t in texts if t.startswith("fault over: drop")]
     assert over and over[0] != "fault over: drop, 0 frame(s) hit", texts  # 0.5 s of a 10 ms message: about 50
+
+
+def test_a_scenario_listing_the_same_fault_twice_is_refused_naming_both_entries() -> None:
+    bias = {"kind": "bias", "at_s": 1.0, "duration_s": 0.5, "message": "AIR_RATES", "signal": "p", "bias": 0.1}
+    with pytest.raises(ConfigError, match=r"\[\[inject\]\] #2: the same fault as \[\[inject\]\] #0 \(bias"):
+        _build(bias, {**bias, "at_s": 2.0}, dict(bias))
+    _build(bias, {**bias, "bias": 0.2})  # two biases of their own: the user's to add up

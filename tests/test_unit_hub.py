@@ -752,6 +752,18 @@ def test_a_fault_is_refused_on_a_bus_without_a_run_and_ends_with_its_run(bus: Bu
     assert bus.hub.faults.faults == [] and not bus.hub.run_started
 
 
+def test_an_identical_bus_fault_is_not_armed_twice(bus: Bus) -> None:
+    # a retried request (its answer lost) armed the same fault again: a babble at double rate, frames dropped twice
+    tool = bus.node("fswemu-inject", role="monitor")
+    bus.node("plant")
+    bus.node("fsw")
+    assert _inject(tool, kind="drop", message="AIR_RATES", at_s=1.5, duration_s=0.2)["ok"]
+    again = _inject(tool, kind="drop", message="AIR_RATES", at_s=1.5, duration_s=0.2)
+    assert not again["ok"] and "is already armed: an identical fault is not armed twice" in again["error"]
+    assert _inject(tool, kind="drop", message="AIR_RATES", at_s=1.6, duration_s=0.2)["ok"]  # another window
+    assert len(bus.hub.faults.faults) == 2
+
+
 def test_a_hub_started_without_handshake_ids_keeps_bus_faults_off_the_built_in_handshake(bus: Bus) -> None:
     # 'fswemu hub' passes none: a bus_off of a node must not take its FRAME_DONE (or SYNC) off the bus
     from bus.catalogue import load_catalogue

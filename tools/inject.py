@@ -273,6 +273,10 @@ def check_scenario_faults(faults: Sequence[Fault], resolved: dict[str, Any], cat
             check_fault_in_run(f, resolved, catalogue, f"[[inject]] #{n}")
         except FaultError as exc:
             raise ConfigError(str(exc)) from None
+        # the same fault twice acts twice (a bias doubled, a babble at double rate) where one was meant
+        same = next((m for m in range(n) if faults[m] == f), None)
+        if same is not None:
+            raise ConfigError(f"[[inject]] #{n}: the same fault as [[inject]] #{same} ({f.describe()}): give it once")
 
 
 class _NoAnswer(Exception):
