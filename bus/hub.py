@@ -20,6 +20,7 @@ import signal
 import socket
 import stat
 import sys
+import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -50,6 +51,10 @@ RUN_NODES = ("fsw", "plant")  # the nodes of a run (flight_sw/process.py, sim_pl
 MONITOR_BATCH_BYTES = 32 * 1024
 MONITOR_BACKLOG_LIMIT = 1 << 30  # bytes queued for one slow monitor before frames are dropped
 IDLE_FLUSH_S = 0.001
+# How long the hub waits for the owner of a node fault (plant, flight software) to say whether it armed it, before
+# answering the requester that it was handed over unconfirmed (a node of an older fswemu never answers). Wall time:
+# a control request's I/O timeout, not simulated time.
+INJECT_ANSWER_S = 1.0
 SOCKET_BUFFER = 4 * 1024 * 1024
 
 
@@ -106,6 +111,9 @@ class Hub:
         self._nodes: list[Client] = []
         self._monitors: list[Client] = []
         self._batched = 0  # monitors with a non-empty batch
+        # node faults handed to their owner, awaiting its answer: request number -> (requester, its id, deadline, owner)
+        self._awaiting: dict[int, tuple[Client, Any, float, str]] = {}
+        self._inject_seq = 0
         self._log = log if log is not None else sys.stderr
         self._ep = select.epoll()
         self._listener = self._listen()
@@ -153,7 +161,9 @@ class Hub:
         batch_limit = MAX_PACKET - PACKET_HEADER_SIZE
         batch_flush = MONITOR_BATCH_BYTES
         while self.running:
-            events = poll(IDLE_FLUSH_S if self._batched else 0.5)
+            if self._awaiting:  # rare: a node fault handed over, its owner's answer awaited
+                self._expire_awaiting()
+            events = poll(IDLE_FLUSH_S if self._batched else 0.05 if self._awaiting else 0.5)
             if not events:
                 if self._batched:
                     self._flush_monitors()
@@ -270,7 +280,34 @@ class Hub:
                 self._flush_monitor(x)  # the notice stays in order with the frames
                 self._send(x, pkt)
 
-    def _inject(self, req: dict[str, Any]) -> dict[str, Any]:
+    def _expire_awaiting(self) -> None:
+        now = time.monotonic()
+        for r, (requester, rid, deadline, owner) in list(self._awaiting.items()):
+            if now >= deadline:
+                del self._awaiting[r]
+                self._answer(requester, rid, {"op": "inject", "ok": True, "owner": owner, "unconfirmed": True})
+
+    def _answer(self, requester: Client, rid: Any, reply: dict[str, Any]) -> None:
+        if requester.fd not in self.clients:
+            return  # the requester has gone meanwhile
+        if rid is not None:
+            reply["id"] = rid
+        self._send(requester, pack_json(PKT_CONTROL, reply))
+
+    def _inject_result(self, req: dict[str, Any]) -> None:
+        """A node's answer to a fault handed to it: passed to whoever asked (the node gets no reply)."""
+        r = req.get("req")
+        entry = self._awaiting.pop(r, None) if isinstance(r, int) else None
+        if entry is None:
+            return  # answered already (the deadline passed), or not ours
+        requester, rid, _deadline, owner = entry
+        reply: dict[str, Any] = {"op": "inject", "ok": bool(req.get("ok")), "owner": owner}
+        for key in ("error", "at_s"):
+            if key in req:
+                reply[key] = req[key]
+        self._answer(requester, rid, reply)
+
+    def _inject(self, req: dict[str, Any], c: Client | None = None) -> dict[str, Any] | None:
         """A fault request: bus faults are armed here; the others go to the nodes, which own them."""
         raw = req.get("fault")
         if not isinstance(raw, dict):
@@ -307,10 +344,16 @@ class Hub:
                 "(leave --at out to start the fault now)",
             }
         if owner != "hub":
-            pkt = pack_json(PKT_CONTROL, {"op": "inject", "fault": raw})
+            # the owner checks it against what only it knows (its messages, its frames) and answers: the requester
+            # hears that answer (None here: no reply yet), or "unconfirmed" after INJECT_ANSWER_S
+            self._inject_seq += 1
+            pkt = pack_json(PKT_CONTROL, {"op": "inject", "fault": raw, "req": self._inject_seq})
             for x in self._nodes:
                 self._send(x, pkt)
-            return {"op": "inject", "ok": True, "owner": owner}
+            if c is None:
+                return {"op": "inject", "ok": True, "owner": owner}
+            self._awaiting[self._inject_seq] = (c, req.get("id"), time.monotonic() + INJECT_ANSWER_S, owner)
+            return None
         key = None
         node_id = None
         if "message" in fault.params:
@@ -523,7 +566,13 @@ class Hub:
                 self._flush_monitor(c)  # what the sender was owed comes before the answer: before from after
             reply = {"op": "broadcast", "ok": True, "seq": self.seq}
         elif op == "inject":
-            reply = self._inject(req)
+            answer = self._inject(req, c)
+            if answer is None:
+                return  # the owner's answer goes back when it comes (_inject_result)
+            reply = answer
+        elif op == "inject_result":
+            self._inject_result(req)
+            return
         elif op == "stats":
             st = self.model.stats
             reply = {

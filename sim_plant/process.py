@@ -19,7 +19,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -150,6 +150,16 @@ class _Sensor:
     spec: MessageSpec
     key: tuple[int, int]
     counter: int = 0
+
+
+def _answer_hub(
+    node: BusNode, msg: dict[str, Any], control: Callable[[dict[str, Any], int], dict[str, Any] | None], t_ns: int
+) -> None:
+    """A fault request the hub handed over (its number in ``req``): the plant's answer goes back to the hub,
+    which passes it to whoever asked."""
+    answer = control(msg, t_ns)
+    if answer is not None and isinstance(msg.get("req"), int):
+        node.control("inject_result", req=msg["req"], **{k: v for k, v in answer.items() if k != "op"})
 
 
 class Plant:
@@ -499,7 +509,7 @@ class Plant:
                             return None
                         return f"the flight software left the bus at tick {k} ({info.get('why', 'gone')})"
                 elif pkt[0] == PKT_CONTROL:
-                    self.control(unpack_json(pkt), (k + 1) * self.tick_ns)
+                    _answer_hub(node, unpack_json(pkt), self.control, (k + 1) * self.tick_ns)
             self.end_tick(k)
             k += 1
         return None
@@ -543,7 +553,7 @@ class Plant:
                         self.ticks_run = k
                         break
                 elif pkt[0] == PKT_CONTROL:
-                    self.control(unpack_json(pkt), k * tick)
+                    _answer_hub(node, unpack_json(pkt), self.control, k * tick)
             if self.ticks_run == k:
                 break
             t_k = k * tick

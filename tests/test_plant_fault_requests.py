@@ -1,6 +1,7 @@
 """Fault requests sent to a bare bus socket (no run directory to check them against) that the owner cannot act
-on: the plant and the executive refuse them in the run's log (a warning, nothing armed), and a plant crash
-comes before what it causes on the timeline."""
+on: the plant and the executive refuse them in the run's log (a warning, nothing armed) and to the requester
+(the hub passes the owner's answer back: exit 2 with the reason), and a plant crash comes before what it causes
+on the timeline."""
 
 from __future__ import annotations
 
@@ -23,9 +24,13 @@ def _events(mcap: Path) -> list[dict[str, Any]]:
     return out
 
 
-def _inject(channel: str, *args: str) -> subprocess.CompletedProcess[str]:
+def _inject(channel: str, *args: str, refused: str = "") -> subprocess.CompletedProcess[str]:
+    """``refused``: what the owner's refusal says (exit 2), else the owner armed it (exit 0)."""
     r = fswemu("inject", channel, *args, timeout=30)
-    assert r.returncode == 0, r.stderr  # the hub accepts for the node: the node's refusal is in the log
+    if refused:
+        assert r.returncode == 2 and "fswemu inject: refused: " in r.stderr and refused in r.stderr, r.stderr
+    else:
+        assert r.returncode == 0 and " armed by the " in r.stdout, r.stdout + r.stderr
     return r
 
 
@@ -36,10 +41,13 @@ def test_requests_on_a_bare_socket_the_owner_cannot_act_on_are_refused_in_the_lo
         wait_for(lambda: (out / "run.json").exists() or run.poll() is not None, 20, "run.json")
         channel = str(json.loads((out / "run.json").read_text())["channel"])
         time.sleep(1.0)  # under way (tests/test_faults.py _start_run): frames 0 and 1 are long past
-        _inject(channel, "stale", "--message", "ROBOT_JOINTS")  # the lateral plant never sends it
-        _inject(channel, "overrun", "--task", "lateral_law", "--extra-us", "100", "--frames", "0,1")  # long past
-        _inject(channel, "bias", "--message", "AIR_RATES", "--bias", "0.5", "--at", "500", "--duration", "0.1")
-        _inject(channel, "bias", "--message", "AIR_RATES", "--bias", "0.5", "--at", "500", "--duration", "0.1")
+        # the lateral plant never sends it
+        _inject(channel, "stale", "--message", "ROBOT_JOINTS", refused="this run's plant does not send ROBOT_JOINTS")
+        overrun = ("overrun", "--task", "lateral_law", "--extra-us", "100", "--frames", "0,1")  # long past
+        _inject(channel, *overrun, refused="frames = minor frames 0, 1, already started")
+        bias = ("bias", "--message", "AIR_RATES", "--bias", "0.5", "--at", "500", "--duration", "0.1")
+        _inject(channel, *bias)
+        _inject(channel, *bias, refused="is already armed: an identical fault is not armed twice")
         # last: each node takes requests in order, so once the plant has crashed every earlier one was read
         _inject(channel, "plant_crash")
         assert run.wait(timeout=120) == 1

@@ -752,6 +752,28 @@ def test_a_fault_is_refused_on_a_bus_without_a_run_and_ends_with_its_run(bus: Bu
     assert bus.hub.faults.faults == [] and not bus.hub.run_started
 
 
+def test_a_node_fault_s_owner_answers_the_requester_through_the_hub(bus: Bus) -> None:
+    # the plant refuses what it cannot act on (a message it does not send): the requester hears it, not only the log
+    tool = bus.node("fswemu-inject", role="monitor")
+    plant = bus.node("plant")
+    bus.node("fsw")
+    tool.control("inject", fault={"kind": "stale", "message": "ROBOT_JOINTS"}, id="t1")
+    forwarded = unpack_json(recv_type(plant.sock, PKT_CONTROL, TIMEOUT))
+    assert forwarded["op"] == "inject" and isinstance(forwarded["req"], int)
+    plant.control("inject_result", req=forwarded["req"], ok=False, owner="plant", error="does not send it")
+    reply = unpack_json(recv_type(tool.sock, PKT_CONTROL, TIMEOUT))
+    assert reply == {"op": "inject", "ok": False, "owner": "plant", "error": "does not send it", "id": "t1"}
+    # an owner that never answers (an older node): handed over, said to be unconfirmed, after the hub's wait
+    tool.control("inject", fault={"kind": "stale", "message": "AIR_RATES"}, id="t2")
+    reply = unpack_json(recv_type(tool.sock, PKT_CONTROL, TIMEOUT))
+    assert reply == {"op": "inject", "ok": True, "owner": "plant", "unconfirmed": True, "id": "t2"}
+    assert not bus.hub._awaiting
+    late = unpack_json(recv_type(plant.sock, PKT_CONTROL, TIMEOUT))  # the second request, answered too late
+    plant.control("inject_result", req=late["req"], ok=True, owner="plant", at_s=0.0)
+    tool.control("stats", id="s")
+    assert unpack_json(recv_type(tool.sock, PKT_CONTROL, TIMEOUT))["op"] == "stats"  # the late answer went nowhere
+
+
 def test_an_identical_bus_fault_is_not_armed_twice(bus: Bus) -> None:
     # a retried request (its answer lost) armed the same fault again: a babble at double rate, frames dropped twice
     tool = bus.node("fswemu-inject", role="monitor")

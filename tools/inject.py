@@ -412,5 +412,10 @@ def cmd_inject(a: argparse.Namespace) -> int:
     when = f" from {reply['at_s']:g} s" if "at_s" in reply else ""
     if note:
         print(f"fswemu inject: note: {note}", file=sys.stderr)
-    print(f"fswemu inject: {fault.describe()} handed to the {owner}{when}")
+    if reply.get("unconfirmed"):
+        # the owner did not answer within the hub's wait: handed over, not known to be armed
+        print(f"fswemu inject: {fault.describe()} handed to the {owner} (it did not confirm it{when})")
+        return 0
+    armed = "armed by" if owner != "hub" else "handed to"
+    print(f"fswemu inject: {fault.describe()} {armed} the {owner}{when}")
     return 0

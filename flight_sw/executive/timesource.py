@@ -24,6 +24,7 @@ import time
 from abc import ABC, abstractmethod
 from collections.abc import Collection
 from dataclasses import dataclass
+from typing import Any
 
 from bus import rtclock
 from bus.catalogue import Catalogue
@@ -32,6 +33,14 @@ from bus.wire import PKT_CONTROL, PKT_FRAMES, PKT_NODE, unpack_json
 from flight_sw.executive.executive import Executive
 from flight_sw.executive.lateness import plan
 from flight_sw.executive.task import EVENT_ERROR, EVENT_INFO, EVENT_WARNING
+
+
+def answer_hub(node: BusNode, ex: Executive, msg: dict[str, Any]) -> None:
+    """A control message from the hub; a fault request it handed over (its number in ``req``) gets the
+    executive's answer back, which the hub passes to whoever asked."""
+    answer = ex.control(msg)
+    if answer is not None and isinstance(msg.get("req"), int):
+        node.control("inject_result", req=msg["req"], **{k: v for k, v in answer.items() if k != "op"})
 
 
 @dataclass(frozen=True)
@@ -279,7 +288,7 @@ class LockstepSource(TimeSource):
                     ex.event(EVENT_ERROR, "plant_lost", f"{why}: no time master, the run cannot go on", t_ns=ex.now_ns)
                     return EndReason(False, why)
             elif ptype == PKT_CONTROL:
-                ex.control(unpack_json(pkt))
+                answer_hub(self.node, ex, unpack_json(pkt))
         if ex.stop_reason is not None:
             return EndReason(True, ex.stop_reason)
         if barrier.ended_early:
@@ -353,7 +362,7 @@ class RealtimeSource(TimeSource):
                     if why:
                         break  # its last SYNC is already in: run that frame, then stop below
                 elif pkt[0] == PKT_CONTROL:
-                    ex.control(unpack_json(pkt))
+                    answer_hub(self.node, ex, unpack_json(pkt))
             t = now - epoch
             if sync_timeout and k:
                 # No SYNC: the plant has stopped (or the bus has). The tasks' freshness limits degrade them;
