@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from bus.catalogue import Catalogue, MessageSpec, load_catalogue
+from bus.faults import OWNER
 from bus.node import BUS_CONNECT_TIMEOUT_S, BusConnectionError, BusNode
 from bus.schema import ConfigError, Field, validate_section
 from bus.telemetry import REC_EVENT, REC_FINAL, REC_HELLO, REC_ORBIT, TelemetryLink, pack_json, truth_packer
@@ -260,13 +261,15 @@ class Plant:
         """A run-time fault request forwarded by the hub: the plant arms its own kinds, from ``t_ns``.
 
         Returns the plant's answer to one of its own kinds ({"ok": True, "at_s": ...} or {"ok": False, "error":
-        ...}; None: not the plant's), for the requester once the hub passes node answers on (it answers for the
-        node today); a refusal is also a warning event, and nothing is armed."""
+        ...}; None: not the plant's), which the hub passes to the requester; a refusal is also a warning event,
+        and nothing is armed."""
         if msg.get("op") != "inject" or not isinstance(msg.get("fault"), dict):
             return None
         try:
             f = self.faults.add(msg["fault"], "run-time fault", t_ns, request=True)
         except FaultError as exc:
+            if OWNER.get(str(msg["fault"].get("kind"))) != "plant":
+                return None  # another node's fault: its owner answers (the first answer is the one passed on)
             self._fault_event(3, "fault_refused", str(exc), t_ns)
             return {"op": "inject", "ok": False, "owner": "plant", "error": str(exc)}
         if f is None:

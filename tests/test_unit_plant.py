@@ -520,3 +520,11 @@ def test_a_plant_crash_is_stamped_in_the_tick_it_happens_in_before_what_it_cause
     ((_level, name, text, t_ns),) = events
     assert name == "injected_plant_crash" and t_ns == 149 * TICK
     assert "the plant dies after its tick at 1.49 s, before the next" in text
+
+
+def test_the_plant_leaves_another_node_s_faulty_request_to_its_owner() -> None:
+    # the hub passes the first answer to the requester: a refusal of the flight software's fault by the plant,
+    # in the plant's words and its log, would stand in for the executive's
+    pl = plant()
+    answer, events = _request(pl, {"kind": "overrun", "task": "lateral_law", "extra_us": -5})
+    assert answer is None and events == []
