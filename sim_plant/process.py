@@ -186,7 +186,6 @@ class Plant:
                 (int(getattr(m, "max_step_ns", 2_500_000)) for m in self.models if not getattr(m, "latched_inputs", 0)),
                 default=2_500_000,
             )
-        self._check_step()
         self.sync = catalogue.message("SYNC")
         self.frame_done = catalogue.message("FRAME_DONE")
         self._sync_ctr = 0
@@ -252,6 +251,7 @@ class Plant:
         # Models whose inputs act only from the next tick (set points latched on SYNC) advance over the whole
         # tick in their own steps, however the other models' integration is split at frame deliveries.
         self._latched = [bool(getattr(m, "latched_inputs", False)) for m in self.models]
+        self._check_step()
 
     # -- shared pieces ---------------------------------------------------------------------------
     def _fault_event(self, level: int, name: str, text: str, t_ns: int) -> None:
@@ -355,8 +355,8 @@ class Plant:
         """Every RK4-integrated model's modes stay damped at the sub-step used: past it a stiff loop (a fast
         attitude controller) grows without bound and the flight ends in NaN, far from the key that caused it."""
         h_ns = min(self.max_step_ns, self.tick_ns)
-        for m in self.models:
-            if self._is_latched(m) or getattr(m, "linear", None) is not None:
+        for m, latched in zip(self.models, self._latched, strict=True):
+            if latched or getattr(m, "linear", None) is not None:
                 continue  # own integrator, or exact (zero-order hold) discretisation
             # a span shorter than the model's euler_below_ns is one Euler step (integrator.integrate)
             euler_ns = min(int(getattr(m, "euler_below_ns", 0)), self.tick_ns)
@@ -374,10 +374,6 @@ class Plant:
                         f"{what} is too fast for the Euler step the plant takes over spans under "
                         f"{euler_ns / 1e6:g} ms (it needs |1 + lambda h| < 1): lower the value"
                     )
-
-    @staticmethod
-    def _is_latched(m: PlantModel) -> bool:
-        return bool(getattr(m, "latched_inputs", False))
 
     def _integrate(self, t0: int, t1: int) -> None:
         for i, m in enumerate(self.models):

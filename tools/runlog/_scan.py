@@ -14,7 +14,7 @@ import struct
 import zlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import BinaryIO, NamedTuple
+from typing import Any, BinaryIO, NamedTuple
 
 import zstandard
 
@@ -97,6 +97,15 @@ class SkippedChunk:
     # earliest / latest log time of the lost messages, from those message indexes (None without them)
     start_time: int | None = None
     end_time: int | None = None
+
+
+def skipped_records(skipped: list[SkippedChunk]) -> list[dict[str, Any]]:
+    """The skipped records that are not chunks (attachments, metadata, ...), as the reports list them."""
+    return [
+        {"offset": c.offset, "bytes": c.length, "kind": c.kind, "reason": c.reason}
+        for c in skipped
+        if c.kind != "Chunk"
+    ]
 
 
 class MessageBatch(NamedTuple):

@@ -70,7 +70,16 @@ from ._format import (
     parse_schema,
     parse_statistics,
 )
-from ._scan import MessageBatch, NotMcapError, Scanner, _chunk_records, _Unsupported, check_magic, read_batch
+from ._scan import (
+    MessageBatch,
+    NotMcapError,
+    Scanner,
+    _chunk_records,
+    _Unsupported,
+    check_magic,
+    read_batch,
+    skipped_records,
+)
 
 __all__ = [
     "CorruptLogError",
@@ -700,11 +709,7 @@ def check_log(path: PathLike) -> LogHealth:
             for c in scanner.skipped
             if c.kind == "Chunk"
         ]
-        others = [
-            {"offset": c.offset, "bytes": c.length, "kind": c.kind, "reason": c.reason}
-            for c in scanner.skipped
-            if c.kind != "Chunk"
-        ]
+        others = skipped_records(scanner.skipped)
         if scanner.skipped:
             # the readers do not step over damage: they stop at the first damaged record
             first = scanner.skipped[0]

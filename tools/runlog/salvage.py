@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 from ._format import AttachmentRec, ChannelRec, MetadataRec, SchemaRec
-from ._scan import MessageBatch, NotMcapError, Scanner
+from ._scan import MessageBatch, NotMcapError, Scanner, skipped_records
 from .writer import McapWriter
 
 __all__ = ["SalvageError", "SalvageReport", "main_salvage", "salvage"]
@@ -266,11 +266,7 @@ def _copy(f: BinaryIO, size: int, src: Path, dst: Path, out: BinaryIO) -> Salvag
         for c in scanner.skipped
         if c.kind == "Chunk"
     ]
-    others = [
-        {"offset": c.offset, "bytes": c.length, "kind": c.kind, "reason": c.reason}
-        for c in scanner.skipped
-        if c.kind != "Chunk"
-    ]
+    others = skipped_records(scanner.skipped)
     return SalvageReport(
         src=src,
         dst=dst,
